@@ -1,4 +1,6 @@
 """check(): the student's instant feedback in plain words; it never raises."""
+import os
+
 import pytest
 import torch
 
@@ -97,3 +99,24 @@ def test_compare_outputs_messages():
     assert "entries differ, first at index (1,)" in compare_outputs(
         [np.array([1, 2])], [np.array([1, 3])], 0, 0)
     assert len(to_arrays((torch.zeros(2), (torch.ones(3), 1.0)))) == 3
+
+
+def test_use_picks_the_students_function_only_when_it_passes(capsys):
+    from vatutor.exercises import use
+
+    def good(p, w, t):
+        return reference_lbs(p, w, t)
+    assert use(good, "03.lbs") is good
+    assert "using your lbs" in capsys.readouterr().out
+    assert use(lbs_without_translation, "03.lbs") is reference_lbs
+    assert "does not pass yet: using the library's" in capsys.readouterr().out
+    check("03.lbs", good, quiet=True)  # the last verdict is reused
+    assert use(good, "03.lbs", quiet=True) is good
+    assert use(good, "99.nothing", quiet=True) is good
+
+
+def test_use_never_raises_in_strict_mode(monkeypatch):
+    from vatutor.exercises import use
+    monkeypatch.setenv(STRICT_ENV, "1")
+    assert use(lbs_without_translation, "03.lbs", quiet=True) is reference_lbs
+    assert os.environ[STRICT_ENV] == "1"

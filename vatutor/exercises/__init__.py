@@ -6,7 +6,7 @@ In a notebook::
     check("03.lbs", lbs)
 """
 from ._core import (Case, CaseResult, Exercise, Report, Verdict, all_exercises,
-                    check, compare_outputs, get, judge, run_case, to_arrays)
+                    check, compare_outputs, get, judge, run_case, to_arrays, use)
 
 __all__ = ["Case", "CaseResult", "Exercise", "Report", "Verdict", "all_exercises",
-           "check", "compare_outputs", "get", "judge", "run_case", "to_arrays"]
+           "check", "compare_outputs", "get", "judge", "run_case", "to_arrays", "use"]

@@ -22,7 +22,7 @@ import torch
 __all__ = [
     "Case", "Exercise", "CaseResult", "Verdict", "Report",
     "run_case", "judge", "check", "get", "all_exercises", "to_arrays",
-    "register", "load_spec",
+    "register", "load_spec", "use",
 ]
 
 
@@ -477,7 +477,48 @@ def check(name: str, fn: Callable, *, quiet: bool = False) -> Report:
             break  # one line is enough
     ok = bool(verdicts) and all(v.passed for v in verdicts)
     report = Report(name, verdicts, exercise.points if ok else 0.0, exercise.points)
+    _LAST_CHECK[name] = (fn, ok)
     return _show(report, quiet)
+
+
+_LAST_CHECK: dict = {}  # exercise name -> (function last checked, passed)
+
+
+def use(fn: Callable, name: str, *, quiet: bool = False) -> Callable:
+    """The student's ``fn`` if it passes exercise ``name``, else the library's reference.
+
+    Lets the cells after an exercise run on the student's own code, with
+    one visible line saying which function is used::
+
+        lbs = use(lbs, "03.lbs")   # "using your lbs" or "... using the library's"
+
+    Reuses the verdict of the last ``check(name, fn)`` on this very
+    function; otherwise runs the visible cases quietly. Never raises, also
+    in strict mode.
+    """
+    try:
+        exercise = get(name)
+    except KeyError as e:
+        if not quiet:
+            print(f"use: {e.args[0]}; keeping the function as it is")
+        return fn
+    label = exercise.function
+    if fn is exercise.reference:
+        passed = True
+    elif _LAST_CHECK.get(name, (None, False))[0] is fn:
+        passed = _LAST_CHECK[name][1]
+    else:
+        import os
+        strict = os.environ.pop(STRICT_ENV, None)
+        try:
+            passed = bool(check(name, fn, quiet=True)) if callable(fn) else False
+        finally:
+            if strict is not None:
+                os.environ[STRICT_ENV] = strict
+    if not quiet:
+        print(f"using your {label}" if passed
+              else f"your {label} does not pass yet: using the library's")
+    return fn if passed else exercise.reference
 
 
 def _show(report: Report, quiet: bool) -> Report:
