@@ -19,6 +19,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a check
 import torch  # noqa: E402
 
 from vatutor import ifnet  # noqa: E402
+from vatutor.experiments import lecture02 as E2  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -32,10 +33,10 @@ def main(argv=None) -> int:
     data = ifnet.make_shapes("test_in", 1, n_queries=100, progress=False)
     grid = data.inputs["sparse"][:1]
     models = {"global": ifnet.GlobalOccupancyNet(), "ifnet": ifnet.IFNet()}
-    costs = {name: ifnet.model_costs(m, grid, n_points=args.points, repeats=args.repeats)
+    costs = {name: E2.model_costs(m, grid, n_points=args.points, repeats=args.repeats)
              for name, m in models.items()}
     print(f"lecture 02 costs ({args.threads} torch thread(s), best of {args.repeats})")
-    print(ifnet.costs_table(costs))
+    print(E2.costs_table(costs))
     return 0
 
 

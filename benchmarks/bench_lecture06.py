@@ -34,6 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a check
 import torch  # noqa: E402
 
 from vatutor import rootfind, skinning as sk  # noqa: E402
+from vatutor.experiments import lecture06 as E6  # noqa: E402
 from vatutor.poses import split  # noqa: E402
 
 
@@ -88,7 +89,7 @@ def peak_rss_child(mode: str, problem_file: str, steps: int) -> dict:
     x0 = problem.canonical + 0.02 * torch.randn(n_points, 3, generator=gen, dtype=torch.float64)
     params = {**problem.params, "w.grid": problem.params["w.grid"].clone().requires_grad_(True),
               "transforms": problem.params["transforms"].clone().requires_grad_(True)}
-    g = sk.root_residual(problem, params)
+    g = E6.root_residual(problem, params)
     J0 = torch.linalg.inv(rootfind.row_jacobian(g, x0))
     before = peak_kb()
     if mode == "unrolled":
@@ -135,7 +136,7 @@ def main(argv=None) -> int:
     mlp, voxel = rows.values()
     print(f"  learned / true step time: {mlp['step_s'] / voxel['step_s']:.2f}x")
 
-    study = sk.unrolling_study(steps=(5, 10, 20, 50), n_points=args.points)
+    study = E6.unrolling_study(steps=(5, 10, 20, 50), n_points=args.points)
     print(f"\nbytes kept for backward, {args.points} points (float64, body field)")
     print(f"  {'steps':>5s} {'unrolled MB':>12s} {'implicit MB':>12s} {'unrolled / implicit':>20s} "
           f"{'unrolled grad err':>18s}")
@@ -148,7 +149,7 @@ def main(argv=None) -> int:
     print(f"\npeak RSS of one forward + backward at 50 steps, {args.points} points (separate processes)")
     with tempfile.TemporaryDirectory() as tmp:
         problem_file = str(Path(tmp) / "problem.pt")
-        torch.save(sk.root_problem("body", args.points), problem_file)
+        torch.save(E6.root_problem("body", args.points), problem_file)
         rss = {mode: peak_rss(mode, problem_file, 50, args.threads) for mode in ("implicit", "unrolled")}
     for mode, r in rss.items():
         print(f"  {mode:9s} peak {r['peak_kb'] / 1024:8.1f} MB, growth over setup "

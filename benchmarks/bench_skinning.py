@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a check
 
 import torch  # noqa: E402
 
-from vatutor.skinning import search_cost  # noqa: E402
+from vatutor.experiments.lecture05 import search_cost  # noqa: E402
 
 FIELDS = (("mlp_weights", "SNARF weight MLP (4 x 128)"), ("voxel_weights", "voxel-baked weights (24 ch)"),
           ("voxel_transforms", "voxel-baked sum_k w_k B_k (12 ch)"))

@@ -7,6 +7,8 @@ import torch
 import torch.nn.functional as tf
 
 from vatutor import ifnet as I
+from vatutor.body import default_body
+from vatutor.experiments import lecture02 as E2
 from vatutor.exercises import check, get, run_case
 
 F64 = torch.float64
@@ -180,7 +182,7 @@ def test_visible_points_of_a_sphere_are_the_near_hemisphere():
 
 
 def test_observations_of_a_body():
-    body = I._body()
+    body = default_body()
     v = body(pose=torch.zeros(1, 24, 3)).vertices[0]
     box = I.cube_bounds(v)
     sparse, pts = I.observe(v, body.faces, "sparse", box, 16, n_sparse=300, seed=0, return_points=True)
@@ -240,12 +242,12 @@ def test_costs_are_measured():
     torch.manual_seed(0)
     grid = torch.zeros(1, 1, 16, 16, 16)
     g, f = I.GlobalOccupancyNet(resolution=16), I.IFNet(resolution=16)
-    cg, cf = I.model_costs(g, grid, n_points=2000, repeats=1), I.model_costs(f, grid, n_points=2000, repeats=1)
+    cg, cf = E2.model_costs(g, grid, n_points=2000, repeats=1), E2.model_costs(f, grid, n_points=2000, repeats=1)
     assert cg["params"] == sum(p.numel() for p in g.parameters())
     assert cg["code_bytes"] == 128 * 4
     assert cf["code_bytes"] == 4 * sum(t.numel() for t in f.encode(grid))
     assert cf["decoder_input_floats"] == 7 * (1 + 4 + 8 + 16 + 16) + 3
-    assert "parameters" in I.costs_table({"global": cg, "ifnet": cf})
+    assert "parameters" in E2.costs_table({"global": cg, "ifnet": cf})
 
 
 # ---------------------------------------------------------------- exercises
@@ -274,7 +276,7 @@ def test_sample_grid_exercise_catches_unflipped_coordinates_and_align_corners():
 
 @pytest.fixture(scope="module")
 def comparison():
-    return I.compare_models(seed=0, progress=False, **SMALL)
+    return E2.compare_models(seed=0, progress=False, **SMALL)
 
 
 SMALL = dict(n_train=6, n_test=2, steps=80, n_queries=1500, mc_resolution=24, n_eval=3000)

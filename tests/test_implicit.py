@@ -8,6 +8,7 @@ import trimesh
 from vatutor import garments as G
 from vatutor import geometry as geo
 from vatutor import implicit as I
+from vatutor.experiments import lecture01 as E1
 
 
 def sphere_udf(radius=0.4):
@@ -59,7 +60,7 @@ def test_voxelize_box_matches_analytic():
 def test_representation_table_voxels_improve_with_resolution():
     s = trimesh.creation.icosphere(3, radius=0.5)
     V, F = torch.tensor(s.vertices, dtype=torch.float32), torch.tensor(s.faces)
-    rows = I.representation_table(V, F, resolutions=(8, 24), point_counts=(500,), n_eval=4000)
+    rows = E1.representation_table(V, F, resolutions=(8, 24), point_counts=(500,), n_eval=4000)
     vox = [r for r in rows if r["representation"] == "voxels"]
     assert vox[0]["bytes"] * 27 == vox[1]["bytes"]          # cubic growth
     assert vox[1]["chamfer_mm"] < vox[0]["chamfer_mm"]
@@ -260,7 +261,7 @@ def test_garment_from_body_is_batched_and_checks_inputs():
 @pytest.fixture(scope="module")
 def open_surface():
     torch.manual_seed(0)
-    return I.open_surface_claim("shirt", seed=0, progress=False)
+    return E1.open_surface_claim("shirt", seed=0, progress=False)
 
 
 def test_claim_udf_chamfer_below_occupancy_on_open_garment(open_surface):
@@ -280,7 +281,7 @@ def test_claim_projected_points_within_2mm(open_surface):
 
 
 def test_claim_udf_regresses_a_multivalued_curve():
-    out = I.function_regression_claim("spiral", seed=0, steps=300, progress=False)
+    out = E1.function_regression_claim("spiral", seed=0, steps=300, progress=False)
     assert out["UDF"]["chamfer_l1"] < 0.25 * out["regression"]["chamfer_l1"]
     assert len(out["udf_points"]) > 400                                   # several y per x
 

@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from vatutor import skinning as sk
+from vatutor.experiments import lecture06 as E6
 from vatutor.rootfind import (ImplicitRoot, broyden, broyden_unrolled, implicit_correction, implicit_gradient,
                               implicit_root, row_jacobian, saved_bytes)
 
@@ -239,7 +240,7 @@ def test_bad_input_is_rejected_with_the_argument_named(call, name):
 
 @pytest.mark.parametrize("field, fast", [("body", True), ("random", False)])
 def test_implicit_gradients_match_finite_differences(field, fast):
-    r = sk.implicit_gradient_check(field, fast_gradcheck=fast)
+    r = E6.implicit_gradient_check(field, fast_gradcheck=fast)
     print(field, r)
     assert {"posed", "transforms"} <= set(r["finite_differences"])
     assert any(k.startswith("w.") for k in r["finite_differences"])      # the field's own tensors too
@@ -253,7 +254,7 @@ def test_implicit_gradients_match_finite_differences(field, fast):
 
 @pytest.fixture(scope="module")
 def unrolling():
-    return sk.unrolling_study(steps=(5, 50))
+    return E6.unrolling_study(steps=(5, 50))
 
 
 def test_implicit_backward_memory_does_not_grow_with_solver_steps(unrolling):

@@ -6,6 +6,8 @@ import pytest
 import torch
 
 from vatutor import skinning as sk
+from vatutor.body import default_body
+from vatutor.experiments import lecture06 as E6
 from vatutor.geometry import sample_near_surface
 from vatutor.poses import split
 
@@ -139,7 +141,7 @@ def test_soft_max_rejects_bad_input():
 
 @pytest.fixture(scope="module")
 def small_model(space):
-    body = sk._body()
+    body = default_body()
     out = body(pose=split("test_ood", 1, seed=None))
     T = sk.relative_transforms(out.transforms, space.transforms)
     posed = sample_near_surface(out.vertices[0], body.faces, 64, (0.02,), 0)[None]
@@ -173,11 +175,11 @@ def test_differentiable_occupancy_is_the_posed_occupancy_for_a_sharp_max(small_m
 
 @pytest.fixture(scope="module")
 def experiment():
-    return sk.learning_experiment(seed=0, progress=False)["table"]
+    return E6.learning_experiment(seed=0, progress=False)["table"]
 
 
 def test_learned_weights_agree_with_the_body_on_most_surface_points(experiment):
-    print("\n" + sk.format_learning(experiment))
+    print("\n" + E6.format_learning(experiment))
     assert experiment["learned"]["argmax"] > 0.5
 
 

@@ -5,6 +5,7 @@ import pytest
 import torch
 
 from vatutor import parts
+from vatutor.experiments import lecture04 as E4
 from vatutor.body import BodyModel, load, rodrigues
 from vatutor.exercises import check
 from vatutor.exercises import lecture04 as spec
@@ -220,7 +221,7 @@ def test_joint_bands_partition_by_distance(body):
         def forward(self, p, T):
             return inside_mesh(p[0], ev.vertices[0], body.faces)[None].float()
 
-    row = parts.joint_band_table({"truth": Inside()}, ev)["truth"]
+    row = E4.joint_band_table({"truth": Inside()}, ev)["truth"]
     assert row["error_joints"] == 0 and row["error_away"] == 0
     ids = [body.joint_names.index(j) for j in parts.LIMB_JOINTS]
     d = torch.cdist(ev.near[0].double(), ev.joints[0, ids].double()).min(-1).values
@@ -250,7 +251,7 @@ def test_exercise_checks_catch_mistakes():
 def experiment():
     # the notebook's configuration (the defaults): the claims are about the numbers it prints;
     # with fewer steps or poses D falls below R (measured), so this is not shrunk further
-    return parts.articulated_experiment(progress=False)
+    return E4.articulated_experiment(progress=False)
 
 
 def test_claim_deformable_at_least_rigid_in_distribution(experiment):

@@ -5,6 +5,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from vatutor import pop
+from vatutor.experiments import lecture08 as E8
 from vatutor.body import BodyModel, lbs, load, rodrigues
 from vatutor.geometry import face_normals, unsigned_distance
 
@@ -274,7 +275,7 @@ def small_run():
     poses and fewer steps. At 64^2 points and 120 steps POP does not beat LBS in scan -> model
     (10.4 vs 9.8 mm): the claim needs the denser points."""
     torch.set_num_threads(1)
-    return pop.pop_vs_lbs(resolution=64, query_resolution=128, train_poses=8, test_poses=4,
+    return E8.pop_vs_lbs(resolution=64, query_resolution=128, train_poses=8, test_poses=4,
                           steps=150, n_scan=6000, n_eval=20000, hidden=64, encoder_width=8,
                           progress=False)
 
@@ -286,5 +287,5 @@ def test_claim_pop_beats_lbs_of_the_template_on_unseen_poses(small_run):
 
 
 def test_claim_seam_gap_exceeds_point_spacing(small_run):
-    g = pop.seam_gap(small_run["model"], small_run["test"])
+    g = E8.seam_gap(small_run["model"], small_run["test"])
     assert g["gap_mm"] > g["spacing_mm"]

@@ -5,6 +5,8 @@ import pytest
 import torch
 
 from vatutor import body as bm, skinning as sk
+from vatutor.experiments import lecture05 as E5
+from vatutor.grids import sample_corner_grid
 from vatutor.poses import split
 
 
@@ -77,7 +79,7 @@ def test_trilinear_matches_scipy_and_grid_sample():
     for k in range(2):
         ref = RegularGridInterpolator(axes, grid[k].numpy())(pts[which == k].numpy())
         np.testing.assert_allclose(got[which == k].numpy(), ref, atol=1e-12)
-    fast = sk._grid_sample(grid[1].permute(3, 2, 1, 0).contiguous().float(), bounds.float(), pts.float())
+    fast = sample_corner_grid(grid[1].permute(3, 2, 1, 0).contiguous().float(), bounds.float(), pts.float())
     np.testing.assert_allclose(fast.numpy(), sk.trilinear(grid[1:], bounds, pts).numpy(), atol=1e-5)
     # outside the box: clamped to the border value
     far = torch.tensor([[5.0, 5.0, 5.0]], dtype=torch.float64)
@@ -113,7 +115,7 @@ def test_baked_blend_equals_blending_the_interpolated_weights(setup):
 @pytest.mark.parametrize("which", ["test_in", "test_ood"])
 def test_canonical_points_are_recovered(setup, which):
     body, space, weights = setup
-    r = sk.recovery_test(which, n_poses=2, n_points=1500, seed=1, space=space,
+    r = E5.recovery_test(which, n_poses=2, n_points=1500, seed=1, space=space,
                          forward=sk.ForwardSkinning(weights))
     assert r["recovered"] >= 0.99, r["recovered"]
 
@@ -122,7 +124,7 @@ def test_correspondences_match_scipy_root_point_by_point(setup):
     from scipy.optimize import root
     body, space, weights = setup
     fw = sk.ForwardSkinning(weights)
-    r = sk.recovery_test("test_ood", n_poses=1, n_points=40, seed=2, space=space, forward=fw)
+    r = E5.recovery_test("test_ood", n_poses=1, n_points=40, seed=2, space=space, forward=fw)
     x, posed, T = r["points"], r["posed"], r["transforms"]
     c = fw.correspondences(posed, T)
     starts = sk.initial_guesses(posed, T, fw.bones)
@@ -155,7 +157,7 @@ def test_all_valid_roots_are_found_and_distinct(setup):
     from vatutor.geometry import inside_mesh
     body, space, weights = setup
     fw = sk.ForwardSkinning(weights)
-    ex = sk.one_to_many_example(fw, space=space)
+    ex = E5.one_to_many_example(fw, space=space)
     assert ex["posed"].shape[1] >= 10                       # the overlap is not empty
     c, distinct, T = ex["correspondences"], ex["distinct"], ex["transforms"]
     every_bone = torch.arange(body.num_joints)
@@ -214,7 +216,7 @@ def test_bad_input_is_rejected(setup):
 
 def test_forward_generalises_better_out_of_distribution():
     """The claim, at a small scale: close in distribution, forward clearly better out of it."""
-    r = sk.skinning_experiment(seed=0, n_train=12, train_points=1500, canonical_steps=250,
+    r = E5.skinning_experiment(seed=0, n_train=12, train_points=1500, canonical_steps=250,
                                backward_steps=250, n_poses=2, n_points=3000, progress=False)
     t = r["table"]
     for metric in ("iou_uniform", "iou_near"):

@@ -32,7 +32,7 @@ from .checks import check_tensor
 ASSET = Path(__file__).parent / "data" / "body.npz"
 
 __all__ = ["rodrigues", "forward_kinematics", "lbs", "BodyModel", "BodyOutput",
-           "BodyAsset", "load", "ASSET", "twist_collapse"]
+           "BodyAsset", "load", "ASSET", "twist_collapse", "default_body"]
 
 
 # ---------------------------------------------------------------- core
@@ -323,6 +323,12 @@ class BodyModel(torch.nn.Module):
                 raise ValueError(f"unknown joint {name!r}; joints are: {', '.join(self.joint_names)}")
             pose[:, self.joint_names.index(name)] = torch.as_tensor(rv, dtype=pose.dtype)
         return pose
+
+
+@functools.lru_cache(maxsize=None)
+def default_body() -> BodyModel:
+    """The course body from the shipped asset, built once and shared (do not modify it in place)."""
+    return BodyModel()
 
 
 def twist_collapse(body: BodyModel, base_pose: torch.Tensor, joint: str = "left_wrist",

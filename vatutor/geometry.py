@@ -11,18 +11,24 @@ negative inside and positive outside; the UDF is |SDF|.
                           for a watertight mesh)
 - ``closest_point``       argmin_{q in mesh} |p - q|
 - ``signed_distance``     s(p) = (1 - 2 [p inside]) min_q |p - q|
-- ``mesh_from_field``     marching cubes on f over a grid, evaluated in chunks
+- ``labelled_points``     uniform + near-surface points with their ``inside_mesh`` labels
+- ``nearest``             argmin_t |s - t| by a k-d tree (the course's one nearest-neighbour helper)
+- ``mesh_from_field``     marching cubes on f over a grid, evaluated in chunks (``grids``)
 """
 from __future__ import annotations
 
 import numpy as np
 import torch
 
+from scipy.spatial import cKDTree
+
 from .checks import check_tensor
+from .grids import grid_points, marching_cubes
 
 __all__ = ["bounding_box", "sample_uniform", "sample_surface", "sample_near_surface",
            "face_normals", "vertex_normals", "face_areas", "inside_mesh", "closest_point",
-           "unsigned_distance", "signed_distance", "grid_points", "mesh_from_field", "evaluate_field"]
+           "unsigned_distance", "signed_distance", "grid_points", "mesh_from_field", "evaluate_field",
+           "labelled_points", "nearest"]
 
 
 def _generator(seed) -> torch.Generator:
@@ -122,6 +128,24 @@ def sample_near_surface(vertices: torch.Tensor, faces: torch.Tensor, n: int,
     return torch.cat(out, -2)
 
 
+def labelled_points(vertices: torch.Tensor, faces: torch.Tensor, bounds: torch.Tensor, n_uniform: int,
+                    n_near: int, sigmas=(0.01,), uniform_seed=0, near_seed=1, near_first: bool = False):
+    """Training / evaluation points of an occupancy: uniform in a box and near the surface,
+    labelled by the exact inside test.
+
+        p ~ U(bounds)  (n_uniform),   p = s + sigma eps  (n_near, ``sample_near_surface``)
+        o(p) = [p inside the mesh]    (``inside_mesh``)
+
+    vertices (V, 3), faces (F, 3) a watertight mesh; bounds (2, 3); seeds are ints or
+    Generators. near_first puts the near-surface points first.
+    Returns points (n_uniform + n_near, 3) and labels (n_uniform + n_near,) bool.
+    """
+    uniform = sample_uniform(n_uniform, bounds, uniform_seed)
+    near = sample_near_surface(vertices, faces, n_near, sigmas, near_seed)
+    points = torch.cat([near, uniform] if near_first else [uniform, near])
+    return points, inside_mesh(points, vertices, faces)
+
+
 # ---------------------------------------------------------------- inside/outside
 
 def inside_mesh(points: torch.Tensor, vertices: torch.Tensor, faces: torch.Tensor,
@@ -204,6 +228,22 @@ def _ray_x_hits(p: np.ndarray, t: np.ndarray) -> np.ndarray:
 
 # ---------------------------------------------------------------- distances
 
+def nearest(source, target, k: int = 1):
+    """The k nearest target points of every source point (a k-d tree, in float64).
+
+    d_i = min_j |s_i - t_j|,  j_i = argmin_j |s_i - t_j|   (k = 1; the k smallest for k > 1)
+
+    source (N, D), target (M, D): tensors or arrays.  Returns distances (N,) or (N, k)
+    float64 and indices (N,) or (N, k) int64 tensors, without autograd.
+    """
+    s = source.detach().double().cpu().numpy() if isinstance(source, torch.Tensor) else np.asarray(source, float)
+    t = target.detach().double().cpu().numpy() if isinstance(target, torch.Tensor) else np.asarray(target, float)
+    if s.ndim != 2 or t.ndim != 2 or s.shape[1] != t.shape[1] or len(t) == 0:
+        raise ValueError(f"nearest: expected source (N, D) and non-empty target (M, D), got {s.shape} and {t.shape}")
+    d, i = cKDTree(t).query(s, k=k)
+    return torch.from_numpy(np.asarray(d, dtype=np.float64)), torch.from_numpy(np.asarray(i, dtype=np.int64))
+
+
 def closest_point(points: torch.Tensor, vertices: torch.Tensor, faces: torch.Tensor,
                   candidates: int = 8):
     """Closest point on a triangle mesh.
@@ -216,7 +256,6 @@ def closest_point(points: torch.Tensor, vertices: torch.Tensor, faces: torch.Ten
     points (N, 3); vertices (V, 3); faces (F, 3)
     -> closest (N, 3), distance (N,), face index (N,).
     """
-    from scipy.spatial import cKDTree
     check_tensor("points", points, ("N", 3))
     _check_mesh(vertices, faces)
     V = vertices.detach().double().numpy()
@@ -230,8 +269,8 @@ def closest_point(points: torch.Tensor, vertices: torch.Tensor, faces: torch.Ten
     table = np.full((len(V), deg.max()), -1)
     local = np.arange(len(fv)) - np.repeat(starts[:-1], deg)
     table[np.repeat(np.arange(len(V)), deg), local] = fv
-    _, near = cKDTree(V).query(q, k=min(candidates, len(V)))
-    near = near.reshape(len(q), -1)
+    _, near = nearest(q, V, k=min(candidates, len(V)))
+    near = near.reshape(len(q), -1).numpy()
     cand = table[near].reshape(len(q), -1)                               # (N, k*deg)
     best_d = np.full(len(q), np.inf)
     best_p = np.zeros_like(q)
@@ -298,14 +337,6 @@ def signed_distance(points, vertices, faces) -> torch.Tensor:
 
 # ---------------------------------------------------------------- fields -> meshes
 
-def grid_points(bounds: torch.Tensor, resolution: int) -> torch.Tensor:
-    """The R^3 corners of a regular grid over bounds (2, 3), x slowest.  -> (R^3, 3)."""
-    check_tensor("bounds", bounds, (2, 3))
-    axes = [torch.linspace(float(bounds[0, i]), float(bounds[1, i]), resolution,
-                           dtype=bounds.dtype) for i in range(3)]
-    return torch.stack(torch.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-
-
 def evaluate_field(field, points: torch.Tensor, chunk: int = 65536) -> torch.Tensor:
     """f(points) in chunks without autograd.  field: (M, 3) -> (M,);  points (N, 3) -> (N,)."""
     out = []
@@ -330,17 +361,8 @@ def mesh_from_field(field, bounds: torch.Tensor, resolution: int = 128, level: f
     Returns vertices (P, 3) float32 and faces (Q, 3) int64 tensors (empty if
     the level is never crossed).
     """
-    from skimage.measure import marching_cubes
     if inside not in ("above", "below"):
         raise ValueError(f"inside: expected 'above' or 'below', got {inside!r}")
     bounds = bounds.float()
-    pts = grid_points(bounds, resolution)
-    vals = evaluate_field(field, pts, chunk).reshape(resolution, resolution, resolution).numpy()
-    if not (vals.min() < level < vals.max()):
-        return torch.zeros(0, 3), torch.zeros(0, 3, dtype=torch.long)
-    spacing = ((bounds[1] - bounds[0]) / (resolution - 1)).numpy()
-    v, f, _, _ = marching_cubes(vals, level=level, spacing=tuple(spacing.tolist()))
-    v = v + bounds[0].numpy()
-    if inside == "above":
-        f = f[:, ::-1]
-    return torch.as_tensor(v.copy(), dtype=torch.float32), torch.as_tensor(f.copy(), dtype=torch.long)
+    vals = evaluate_field(field, grid_points(bounds, resolution), chunk)
+    return marching_cubes(vals.reshape(resolution, resolution, resolution), bounds, level, inside=inside)

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import time
 import warnings
 
 import numpy as np
@@ -33,22 +32,29 @@ import torch
 import torch.nn.functional as tf
 from torch import nn
 
+from tqdm.auto import tqdm
+
+from .body import default_body
 from .checks import check_tensor
-from .nn import MLP
+from .geometry import evaluate_field, inside_mesh, mesh_from_field, sample_near_surface, sample_surface, sample_uniform
+from .grids import cell_centers, sample_grid, trilinear_sample
+from .grids import voxelize_points as voxelize  # the name lecture 02 uses (points -> grid)
+from .metrics import mesh_metrics, occupancy_iou
+from .nn import MLP, fit
+from .poses import split as pose_split
 
 __all__ = [
     "cube_bounds", "to_unit_cube", "from_unit_cube", "cell_centers", "voxelize",
     "sample_grid", "trilinear_sample", "axis_offsets", "multiscale_features",
     "visible_points", "observe", "INPUT_KINDS", "ShapeSet", "make_shapes",
     "VoxelEncoder", "ConditionedMLP", "GlobalOccupancyNet", "IFNet", "train", "occupancy_function",
-    "reconstruct", "occupancy_slice", "evaluate", "compare_models", "comparison_table", "model_costs",
-    "costs_table", "DEFAULTS",
+    "reconstruct", "occupancy_slice", "evaluate",
 ]
 
 INPUT_KINDS = ("sparse", "partial", "voxels")
 
 
-# ---------------------------------------------------------------- coordinates and voxels
+# ---------------------------------------------------------------- coordinates (voxels and samplers: ``grids``)
 
 def cube_bounds(vertices: torch.Tensor, padding: float = 0.1) -> torch.Tensor:
     """The cube around each body: centre c = bbox centre, side L = (1 + 2 padding) max side.
@@ -80,105 +86,6 @@ def from_unit_cube(x: torch.Tensor, bounds: torch.Tensor) -> torch.Tensor:
     check_tensor("x", x, (*bounds.shape[:-2], "N", 3))
     lo, hi = bounds[..., :1, :], bounds[..., 1:, :]
     return (lo + hi) / 2 + x * (hi - lo)
-
-
-def cell_centers(bounds: torch.Tensor, resolution: int) -> torch.Tensor:
-    """Centres lo + (i + 1/2) h of the R^3 cells of a box (2, 3), x slowest.  -> (R^3, 3).
-
-    ``.reshape(R, R, R)`` of a value per centre gives a grid in our (X, Y, Z) order.
-    """
-    check_tensor("bounds", bounds, (2, 3))
-    h = (bounds[1] - bounds[0]) / resolution
-    axes = [bounds[0, a] + (torch.arange(resolution, dtype=bounds.dtype) + 0.5) * h[a] for a in range(3)]
-    return torch.stack(torch.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-
-
-def voxelize(points: torch.Tensor, bounds: torch.Tensor, resolution: int = 32) -> torch.Tensor:
-    """Occupancy grid of a point cloud: V[i, j, k] = 1 if a point falls in cell (i, j, k).
-
-    Cell index of p along each axis: floor((p - lo) / (hi - lo) * R); points
-    outside the box are dropped (no clamping).
-
-    points (B?, N, 3); bounds (B?, 2, 3) -> (B?, R, R, R) float (1 occupied, 0 empty),
-    i along x, j along y, k along z.
-    """
-    check_tensor("bounds", bounds, ("B?", 2, 3))
-    check_tensor("points", points, (*bounds.shape[:-2], "N", 3))
-    if not isinstance(resolution, int) or resolution < 1:
-        raise ValueError(f"resolution: expected a positive int, got {resolution!r}")
-    batched = points.ndim == 3
-    p = points if batched else points[None]
-    b = bounds if batched else bounds[None]
-    B, N = p.shape[:2]
-    R = resolution
-    lo, hi = b[:, :1], b[:, 1:]
-    idx = torch.floor((p - lo) / (hi - lo) * R).long()                    # (B, N, 3)
-    inside = ((idx >= 0) & (idx < R)).all(-1)                             # (B, N)
-    flat = (idx[..., 0] * R + idx[..., 1]) * R + idx[..., 2]
-    flat = flat + torch.arange(B)[:, None] * R ** 3
-    grid = torch.zeros(B * R ** 3, dtype=points.dtype)
-    grid[flat[inside]] = 1
-    grid = grid.reshape(B, R, R, R)
-    return grid if batched else grid[0]
-
-
-# ---------------------------------------------------------------- trilinear sampling
-
-def _check_grid_points(grid, points):
-    check_tensor("grid", grid, ("B", "C", "X", "Y", "Z"))
-    check_tensor("points", points, (grid.shape[0], "N", 3), dtype=grid.dtype)
-
-
-def sample_grid(grid: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
-    """F(x): trilinear interpolation of a cell-centred feature grid, with ``grid_sample``.
-
-    F(x) = sum_{ijk} F_ijk t(u - i) t(v - j) t(w - k),  t(s) = max(0, 1 - |s|),
-    (u, v, w) = (x + 1/2) R - 1/2 the continuous cell index of x (grid sizes
-    per axis); F = 0 outside the grid (zero padding), so near the border the
-    value fades to 0 over half a cell.
-
-    grid (B, C, X, Y, Z); points (B, N, 3) unit-cube coordinates in [-1/2, 1/2]
-    -> (B, N, C). Differentiable in both arguments.
-    Implementation: grid_sample reads the coordinates as (W, H, D) = (z, y, x)
-    in [-1, 1], hence 2 x flipped; align_corners=False puts -1 and 1 on the
-    outer faces of the outer cells (cell-centred).
-    """
-    _check_grid_points(grid, points)
-    coords = (2 * points).flip(-1)[:, None, None]                         # (B, 1, 1, N, 3)
-    out = tf.grid_sample(grid, coords, mode="bilinear", padding_mode="zeros", align_corners=False)
-    return out[:, :, 0, 0].transpose(1, 2)                                # (B, N, C)
-
-
-def trilinear_sample(grid: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
-    """The same F(x) as ``sample_grid``, by gathering the 8 corners explicitly.
-
-    With (u, v, w) the continuous cell index of x, i0 = floor(u), a = u - i0 (and
-    likewise j0, b and k0, c):
-    F(x) = sum_{di, dj, dk in {0, 1}} F[i0+di, j0+dj, k0+dk]
-           (a if di else 1 - a) (b if dj else 1 - b) (c if dk else 1 - c),
-    corners outside the grid contributing 0.
-
-    grid (B, C, X, Y, Z); points (B, N, 3) -> (B, N, C).
-    """
-    _check_grid_points(grid, points)
-    B, C, *size = grid.shape
-    size_t = torch.tensor(size, dtype=points.dtype)
-    u = (points + 0.5) * size_t - 0.5                                     # (B, N, 3)
-    i0 = torch.floor(u)
-    frac = u - i0
-    i0 = i0.long()
-    flat = grid.reshape(B, C, -1)
-    out = 0
-    for corner in range(8):
-        d = torch.tensor([(corner >> 2) & 1, (corner >> 1) & 1, corner & 1])
-        idx = i0 + d                                                      # (B, N, 3)
-        weight = torch.where(d.bool(), frac, 1 - frac).prod(-1)           # (B, N)
-        valid = ((idx >= 0) & (idx < torch.tensor(size))).all(-1)
-        idx = idx.clamp(min=0).minimum(torch.tensor(size) - 1)
-        lin = (idx[..., 0] * size[1] + idx[..., 1]) * size[2] + idx[..., 2]   # (B, N)
-        vals = torch.gather(flat, 2, lin[:, None].expand(B, C, -1))       # (B, C, N)
-        out = out + vals.transpose(1, 2) * (weight * valid)[..., None]
-    return out
 
 
 def axis_offsets(delta: float, dtype: torch.dtype = torch.float32) -> torch.Tensor:
@@ -253,7 +160,6 @@ def observe(vertices: torch.Tensor, faces: torch.Tensor, kind: str, bounds: torc
     vertices (V, 3), faces (F, 3), bounds (2, 3) -> (R, R, R) float (and the points (M, 3)
     if return_points; the occupied cell centres for "voxels").
     """
-    from .geometry import inside_mesh, sample_surface
     if kind not in INPUT_KINDS:
         raise ValueError(f"kind: expected one of {', '.join(INPUT_KINDS)}, got {kind!r}")
     check_tensor("vertices", vertices, ("V", 3))
@@ -307,10 +213,7 @@ def make_shapes(split: str = "train", n: int = 24, resolution: int = 32, n_queri
     the surface (split evenly over sigmas, metres); occupancy by ``inside_mesh``.
     Every body gets one observation per kind (seeded per body and kind).
     """
-    from tqdm.auto import tqdm
-    from .geometry import inside_mesh, sample_near_surface, sample_uniform
-    from .poses import split as pose_split
-    body = _body()
+    body = default_body()
     g = torch.Generator().manual_seed(seed)
     base = {"train": 0, "test_in": 100, "test_ood": 1}
     if split not in base:
@@ -335,17 +238,6 @@ def make_shapes(split: str = "train", n: int = 24, resolution: int = 32, n_queri
     inputs = {k: torch.stack(v)[:, None] for k, v in inputs.items()}
     return ShapeSet(vertices, body.faces, bounds, inputs, torch.stack(points), torch.stack(occupancy),
                     pose, betas)
-
-
-_BODY = None
-
-
-def _body():
-    global _BODY
-    if _BODY is None:
-        from .body import BodyModel
-        _BODY = BodyModel()
-    return _BODY
 
 
 # ---------------------------------------------------------------- models
@@ -452,10 +344,6 @@ class IFNet(nn.Module):
 
 # ---------------------------------------------------------------- training and evaluation
 
-DEFAULTS = dict(n_train=12, n_test=4, resolution=32, n_queries=4000, steps=150, batch=8,
-                points_per_shape=128, lr=3e-3, mc_resolution=32, n_eval=10_000)
-
-
 def train(model: nn.Module, data: ShapeSet, steps: int = 250, batch: int = 8,
           points_per_shape: int = 128, lr: float = 3e-3, seed: int = 0, kinds=None,
           desc: str = "training", progress: bool = True) -> list:
@@ -465,7 +353,6 @@ def train(model: nn.Module, data: ShapeSet, steps: int = 250, batch: int = 8,
     (or only ``kinds``) and ``points_per_shape`` query points of each body.
     Returns the loss per step (``vatutor.nn.fit``, with a progress bar).
     """
-    from .nn import fit
     kinds = tuple(data.inputs) if kinds is None else tuple(kinds)
     inputs = torch.cat([data.inputs[k] for k in kinds])                   # (K S, 1, R, R, R)
     body_of = torch.arange(len(data)).repeat(len(kinds))
@@ -507,7 +394,6 @@ def occupancy_function(model: nn.Module, grid: torch.Tensor, bounds: torch.Tenso
 
 def reconstruct(model: nn.Module, grid: torch.Tensor, bounds: torch.Tensor, resolution: int = 40):
     """Mesh of {o = 1/2} by marching cubes over the cube.  -> vertices (P, 3), faces (Q, 3)."""
-    from .geometry import mesh_from_field
     return mesh_from_field(occupancy_function(model, grid, bounds), bounds, resolution, 0.5)
 
 
@@ -521,7 +407,6 @@ def occupancy_slice(model: nn.Module, grid: torch.Tensor, bounds: torch.Tensor,
     z for axis 0; vertical: y, or z for axis 1), truth (res, res) bool and prob (res, res),
     rows along the vertical axis (for ``viz.plot_slice``).
     """
-    from .geometry import evaluate_field, inside_mesh
     if axis not in (0, 1, 2):
         raise ValueError(f"axis: expected 0, 1 or 2, got {axis!r}")
     h_ax, v_ax = {0: (2, 1), 1: (0, 2), 2: (0, 1)}[axis]
@@ -545,8 +430,6 @@ def evaluate(model: nn.Module, data: ShapeSet, kinds=None, mc_resolution: int = 
     -> {kind: {"iou": ..., "iou_near": ..., "chamfer_l1": ..., "fscore": ...}} (means over
     bodies), and with return_meshes also {kind: [(vertices, faces) per body]}.
     """
-    from tqdm.auto import tqdm
-    from .metrics import mesh_metrics, occupancy_iou
     kinds = tuple(data.inputs) if kinds is None else tuple(kinds)
     out = {}
     jobs = [(k, s) for k in kinds for s in range(len(data))]
@@ -566,103 +449,5 @@ def evaluate(model: nn.Module, data: ShapeSet, kinds=None, mc_resolution: int = 
     return (out, meshes) if return_meshes else out
 
 
-def compare_models(seed: int = 0, progress: bool = True, **config) -> dict:
-    """The lecture's claim, measured: train both models with the same budget on the same
-    bodies (all input kinds mixed), evaluate on held-out poses and shapes per input kind.
-
-    config overrides ``DEFAULTS`` (n_train, n_test, resolution, n_queries, steps, batch,
-    points_per_shape, lr, mc_resolution, n_eval).
-    Returns {"metrics": {model: {kind: {...}}}, "models": {...}, "train": ShapeSet,
-    "test": ShapeSet, "history": {model: losses}, "config": ...}.
-    """
-    c = dict(DEFAULTS, **config)
-    unknown = set(c) - set(DEFAULTS)
-    if unknown:
-        raise ValueError(f"unknown config keys {sorted(unknown)}; known: {sorted(DEFAULTS)}")
-    train_set = make_shapes("train", c["n_train"], c["resolution"], c["n_queries"], seed=seed,
-                            progress=progress)
-    test_set = make_shapes("test_in", c["n_test"], c["resolution"], c["n_queries"] // 4,
-                           seed=seed, progress=progress)
-    models, history, metrics = {}, {}, {}
-    for name, cls in (("global", GlobalOccupancyNet), ("ifnet", IFNet)):
-        torch.manual_seed(seed)
-        models[name] = cls(resolution=c["resolution"])
-        history[name] = train(models[name], train_set, c["steps"], c["batch"], c["points_per_shape"],
-                              c["lr"], seed, desc=f"training {name}", progress=progress)
-        metrics[name] = evaluate(models[name], test_set, mc_resolution=c["mc_resolution"],
-                                 n_eval=c["n_eval"], seed=seed, progress=progress)
-    return {"metrics": metrics, "models": models, "train": train_set, "test": test_set,
-            "history": history, "config": c}
-
-
-def comparison_table(metrics: dict) -> str:
-    """Printable table: IoU and Chamfer-L1 (mm) per input kind, both models, and the gap."""
-    g, f = metrics["global"], metrics["ifnet"]
-    lines = [f"{'input':8s} {'IoU global':>10s} {'IoU IF-Net':>10s} {'gap':>6s}   "
-             f"{'CD-L1 global':>12s} {'CD-L1 IF-Net':>12s} {'gap':>7s}  (CD in mm)"]
-    for kind in g:
-        a, b = g[kind], f[kind]
-        lines.append(f"{kind:8s} {a['iou']:10.3f} {b['iou']:10.3f} {b['iou'] - a['iou']:+6.3f}   "
-                     f"{1e3 * a['chamfer_l1']:12.1f} {1e3 * b['chamfer_l1']:12.1f} "
-                     f"{1e3 * (b['chamfer_l1'] - a['chamfer_l1']):+7.1f}")
-    return "\n".join(lines)
-
-
 # ---------------------------------------------------------------- costs
 
-def _nbytes(x) -> int:
-    if isinstance(x, torch.Tensor):
-        return x.numel() * x.element_size()
-    return sum(_nbytes(t) for t in x)
-
-
-def model_costs(model: nn.Module, grid: torch.Tensor, n_points: int = 100_000,
-                chunk: int = 16_384, repeats: int = 3, seed: int = 0) -> dict:
-    """What a model costs, measured on one observation grid (1, 1, R, R, R).
-
-    params: number of parameters; code_bytes: the per-shape encoding (z, or all
-    feature grids); decoder_input_floats: floats per query fed to the decoder
-    (measured from the tensor); peak_decode_bytes: the largest decoder input
-    tensor for a chunk; encode_ms, query_ms: best-of-``repeats`` wall time of one
-    encoding and of decoding n_points queries (in chunks), without autograd.
-    """
-    check_tensor("grid", grid, (1, 1, "X", "Y", "Z"))
-    x = torch.rand(1, n_points, 3, generator=torch.Generator().manual_seed(seed)) - 0.5
-    with torch.no_grad():
-        model.decode(model.encode(grid), x[:, :1024])                    # warm-up
-        t_enc, t_dec = [], []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            code = model.encode(grid)
-            t_enc.append(time.perf_counter() - t0)
-            t0 = time.perf_counter()
-            for s in range(0, n_points, chunk):
-                model.decode(code, x[:, s:s + chunk])
-            t_dec.append(time.perf_counter() - t0)
-        probe = x[:, :chunk]
-        if isinstance(model, IFNet):
-            width = multiscale_features(code, probe, model.delta).shape[-1] + 3
-        else:
-            width = code.shape[-1] + 3
-    return {"params": sum(p.numel() for p in model.parameters()), "code_bytes": _nbytes(code),
-            "decoder_input_floats": width, "peak_decode_bytes": width * probe.shape[1] * 4,
-            "encode_ms": 1e3 * min(t_enc), "query_ms": 1e3 * min(t_dec), "n_points": n_points}
-
-
-def costs_table(costs: dict) -> str:
-    """Printable table of ``model_costs`` for {name: costs}, with IF-Net / global ratios."""
-    keys = [("params", "parameters", "{:,.0f}"), ("code_bytes", "encoding per shape (KB)", "{:,.1f}"),
-            ("decoder_input_floats", "decoder input per query", "{:,.0f}"),
-            ("peak_decode_bytes", "decoder input per chunk (MB)", "{:,.1f}"),
-            ("encode_ms", "encode one shape (ms)", "{:,.1f}"),
-            ("query_ms", f"query {next(iter(costs.values()))['n_points']:,} points (ms)", "{:,.0f}")]
-    scale = {"code_bytes": 1 / 1024, "peak_decode_bytes": 1 / 2 ** 20}
-    names = list(costs)
-    lines = [f"{'':30s}" + "".join(f"{n:>14s}" for n in names) + (f"{'ratio':>10s}" if len(names) == 2 else "")]
-    for key, label, fmt in keys:
-        vals = [costs[n][key] * scale.get(key, 1) for n in names]
-        row = f"{label:30s}" + "".join(f"{fmt.format(v):>14s}" for v in vals)
-        if len(names) == 2 and vals[0]:
-            row += f"{vals[1] / vals[0]:>9.1f}x"
-        lines.append(row)
-    return "\n".join(lines)

@@ -12,9 +12,9 @@ Notation of lecture 01 (points p in R^3, metres):
 - function regression: the graph {(x, y): u(x, y) = 0}, read off by tracing rays along +y
 
 Learned fields are small MLPs (``OccupancyNetwork``, ``UDFNetwork``) on
-positional-encoded coordinates normalised to a box. Claims of the lecture
-are seeded functions at the end (``open_surface_claim``,
-``function_regression_claim``) returning the numbers the notebook prints.
+positional-encoded coordinates normalised to a box (``nn.BoxField``). The
+lecture's seeded claims live in ``vatutor.experiments.lecture01``; grids,
+voxelisers and marching cubes in ``vatutor.grids``.
 """
 from __future__ import annotations
 
@@ -26,23 +26,27 @@ import torch
 from torch import nn
 
 from .checks import check_tensor
-from .nn import MLP, fit, flush_denormals, positional_encoding
+from .geometry import (bounding_box, evaluate_field, grid_points, inside_mesh, sample_near_surface,
+                       nearest, sample_uniform, unsigned_distance)
+from .grids import marching_cubes, voxelize_mesh
+from .grids import voxelize_mesh as voxelize  # lecture 01's name (a mesh -> a grid)
+from .metrics import iou
+from .nn import MLP, BoxField, fit, flush_denormals, seeded
 
 __all__ = [
     # representations
-    "occupancy_from_sdf", "grid_iou", "voxelize", "memory_bytes", "representation_table",
+    "occupancy_from_sdf", "grid_iou", "voxelize", "voxelize_mesh", "memory_bytes",
     "occupancy_labels", "meshes_at_levels",
     # networks
     "OccupancyNetwork", "UDFNetwork", "occupancy_training_data", "udf_training_data",
-    "fit_occupancy", "fit_udf",
+    "train_occupancy_network", "train_udf", "fit_occupancy", "fit_udf",
     # UDF -> points
     "projection_step", "project_to_surface", "dense_point_cloud",
     # rendering
     "Camera", "camera_rays", "ray_box", "sphere_trace_step", "sphere_trace", "render_udf",
     # function regression
-    "curve_points", "curve_distance", "fit_curve_udf", "curve_from_udf", "fit_regression",
-    # claims
-    "OpenSurfaceResult", "open_surface_claim", "function_regression_claim",
+    "curve_points", "curve_distance", "train_curve_udf", "curve_from_udf", "train_regression",
+    "fit_curve_udf", "fit_regression",
 ]
 
 
@@ -76,7 +80,6 @@ def grid_iou(occ_a: torch.Tensor, occ_b: torch.Tensor, threshold: float = 0.5) -
     occ_a, occ_b: (..., R, R, R) booleans, or occupancies (inside where >= threshold).
     Returns (...,) float64 IoU; 1 where both grids are empty.
     """
-    from .metrics import iou
     check_tensor("occ_a", occ_a, (..., "X", "Y", "Z"), floating=False)
     check_tensor("occ_b", occ_b, tuple(occ_a.shape), floating=False)
     return iou(occ_a.flatten(-3), occ_b.flatten(-3), threshold)
@@ -91,29 +94,10 @@ def occupancy_labels(points: torch.Tensor, vertices: torch.Tensor, faces: torch.
 
     points (N, 3); vertices (V, 3); faces (F, 3)  ->  (N,) bool.
     """
-    from .geometry import inside_mesh
     check_tensor("points", points, ("N", 3))
     votes = sum(inside_mesh(points[:, axes], vertices[:, axes], faces).int()
                 for axes in ([0, 1, 2], [1, 2, 0], [2, 0, 1]))
     return votes >= 2
-
-
-def voxelize(vertices: torch.Tensor, faces: torch.Tensor, resolution: int,
-             bounds: torch.Tensor) -> torch.Tensor:
-    """Occupancy grid of a watertight mesh at the R^3 voxel centres of bounds (2, 3).
-
-    v[i, j, k] = [c_ijk inside],  c_ijk = lo + (i + 1/2, j + 1/2, k + 1/2) (hi - lo) / R.
-    Returns (R, R, R) bool (x slowest).
-    """
-    from .geometry import inside_mesh
-    check_tensor("bounds", bounds, (2, 3))
-    if int(resolution) < 2:
-        raise ValueError(f"resolution: expected an integer >= 2, got {resolution}")
-    R = int(resolution)
-    step = (bounds[1] - bounds[0]) / R
-    axes = [bounds[0, i] + (torch.arange(R, dtype=bounds.dtype) + 0.5) * step[i] for i in range(3)]
-    centres = torch.stack(torch.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-    return inside_mesh(centres, vertices, faces).reshape(R, R, R)
 
 
 def memory_bytes(x) -> int:
@@ -128,102 +112,29 @@ def memory_bytes(x) -> int:
     raise ValueError(f"x: expected a tensor, an nn.Module or a tuple of them, got {type(x).__name__}")
 
 
-def _grid_mesh(values: torch.Tensor, bounds: torch.Tensor, level: float, centred: bool):
-    """Marching cubes on a grid of values (R, R, R) over bounds; vertices (P, 3), faces (Q, 3)."""
-    from skimage.measure import marching_cubes
-    v = values.detach().float().numpy()
-    if not (v.min() < level < v.max()):
-        return torch.zeros(0, 3), torch.zeros(0, 3, dtype=torch.long)
-    R = v.shape[0]
-    lo, hi = bounds[0].double().numpy(), bounds[1].double().numpy()
-    spacing = (hi - lo) / (R if centred else R - 1)
-    verts, tri, _, _ = marching_cubes(v, level=level, spacing=tuple(spacing))
-    verts = verts + lo + (spacing / 2 if centred else 0)
-    return (torch.as_tensor(verts, dtype=torch.float32),
-            torch.as_tensor(tri[:, ::-1].copy(), dtype=torch.long))
-
-
-def representation_table(vertices: torch.Tensor, faces: torch.Tensor, resolutions=(16, 32, 64),
-                         point_counts=(1_000, 10_000, 100_000), n_eval: int = 20_000,
-                         seed: int = 0) -> list:
-    """Memory and accuracy of voxels, point clouds and the mesh of one watertight shape.
-
-    Voxels: R^3 booleans (1 byte each in torch), surface by marching cubes at 1/2.
-    Point clouds: N float32 points sampled on the surface (12 N bytes).
-    Mesh: V float32 vertices and F int64 faces.
-    Accuracy: Chamfer-L1 (mm) of the representation's surface (n_eval points) to the mesh.
-    Returns rows {"representation", "size", "bytes", "chamfer_mm"}.
-    """
-    from .geometry import bounding_box, sample_surface
-    from .metrics import chamfer
-    check_tensor("vertices", vertices, ("V", 3))
-    if len(faces) == 0:
-        raise ValueError("faces: expected a non-empty mesh (F, 3) with F > 0")
-    box = bounding_box(vertices, 0.05)
-    side = float((box[1] - box[0]).max())
-    cube = torch.stack([box.mean(0) - side / 2, box.mean(0) + side / 2])
-    gt, *_ = sample_surface(vertices, faces, n_eval, seed)
-    rows = []
-    for R in resolutions:
-        grid = voxelize(vertices, faces, R, cube)
-        mv, mf = _grid_mesh(grid.float(), cube, 0.5, centred=True)
-        cd = chamfer(sample_surface(mv, mf, n_eval, seed + 1)[0], gt)["chamfer_l1"] if len(mf) else math.inf
-        rows.append({"representation": "voxels", "size": f"{R}^3", "bytes": memory_bytes(grid),
-                     "chamfer_mm": 1000 * cd})
-    for n in point_counts:
-        pts, *_ = sample_surface(vertices, faces, n, seed + 2)
-        rows.append({"representation": "point cloud", "size": f"{n} points",
-                     "bytes": memory_bytes(pts.float()), "chamfer_mm": 1000 * chamfer(pts, gt)["chamfer_l1"]})
-    surf, *_ = sample_surface(vertices, faces, n_eval, seed + 3)
-    rows.append({"representation": "mesh", "size": f"{len(vertices)} V / {len(faces)} F",
-                 "bytes": memory_bytes((vertices.float(), faces.long())),
-                 "chamfer_mm": 1000 * chamfer(surf, gt)["chamfer_l1"]})
-    return rows
-
-
 def meshes_at_levels(field, bounds: torch.Tensor, levels, resolution: int = 64) -> list:
     """Marching cubes of {f = tau} for several tau, from one evaluation of f on the grid.
 
     field: batched (M, 3) -> (M,); bounds (2, 3).  Returns [(vertices (P, 3), faces (Q, 3))]
     with faces oriented for "inside where f > tau" (occupancy).
     """
-    from .geometry import evaluate_field, grid_points
     check_tensor("bounds", bounds, (2, 3))
     with flush_denormals():
         values = evaluate_field(field, grid_points(bounds.float(), resolution))
     values = values.reshape(resolution, resolution, resolution)
-    return [_grid_mesh(values, bounds.float(), float(t), centred=False) for t in levels]
+    return [marching_cubes(values, bounds.float().double(), float(t)) for t in levels]
 
 
 # ================================================================ networks
 
-class _BoxField(nn.Module):
-    """An MLP on gamma((x - c) / s): c the centre of a box, s its half largest side."""
-
-    def __init__(self, bounds: torch.Tensor, hidden: int, layers: int, freqs: int, out_bias: float):
-        super().__init__()
-        check_tensor("bounds", bounds, (2, "D"))
-        dim = bounds.shape[1]
-        self.register_buffer("centre", bounds.float().mean(0))
-        self.register_buffer("scale", (bounds[1] - bounds[0]).float().max() / 2)
-        self.freqs = freqs
-        self.mlp = MLP(dim * (2 * freqs + 1), 1, hidden, layers, "softplus", out_bias=out_bias)
-
-    def raw(self, x: torch.Tensor) -> torch.Tensor:
-        """The MLP's output before the final non-linearity.  x (..., D) -> (..., )."""
-        if x.shape[-1] != self.centre.shape[0]:
-            raise ValueError(f"x: expected points (..., {self.centre.shape[0]}), got {tuple(x.shape)}")
-        return self.mlp(positional_encoding((x - self.centre) / self.scale, self.freqs))[..., 0]
-
-
-class OccupancyNetwork(_BoxField):
+class OccupancyNetwork(BoxField):
     """o(p) = sigmoid(h(gamma(p))): ``forward`` returns the logit h, ``probability`` o.
 
     bounds (2, D): the box the coordinates are normalised to (D = 3 for shapes).
     """
 
     def __init__(self, bounds: torch.Tensor, hidden: int = 64, layers: int = 3, freqs: int = 4):
-        super().__init__(bounds, hidden, layers, freqs, 0.0)
+        super().__init__(bounds, hidden, layers, freqs, out_bias=0.0)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """x (..., D) -> logits (...,)."""
@@ -234,17 +145,17 @@ class OccupancyNetwork(_BoxField):
         return torch.sigmoid(self.raw(x))
 
 
-class UDFNetwork(_BoxField):
+class UDFNetwork(BoxField):
     """u(p) = max(h(gamma(p)), 0), a non-negative distance (NDF ends in a ReLU).
 
-    Trained with an L1 loss on h itself (``fit_udf``), so h may dip below zero in a
+    Trained with an L1 loss on h itself (``train_udf``), so h may dip below zero in a
     thin band around the surface where the smooth MLP cannot follow the kink of
     |distance|; there u = 0 exactly and its gradient vanishes.
     bounds (2, D) as in OccupancyNetwork.
     """
 
     def __init__(self, bounds: torch.Tensor, hidden: int = 64, layers: int = 3, freqs: int = 4):
-        super().__init__(bounds, hidden, layers, freqs, 0.05)
+        super().__init__(bounds, hidden, layers, freqs, out_bias=0.05)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """x (..., D) -> u(x) >= 0, shape (...,)."""
@@ -252,8 +163,7 @@ class UDFNetwork(_BoxField):
 
 
 def _new(cls, seed, *args, **kw):
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(seed)
+    with seeded(seed):
         return cls(*args, **kw)
 
 
@@ -270,7 +180,6 @@ def occupancy_training_data(vertices: torch.Tensor, faces: torch.Tensor, n: int 
     Labels by ``occupancy_labels`` (exact for a watertight mesh, ray-parity closing for
     an open one). Returns points (n, 3), labels (n,) float32 in {0, 1}, bounds (2, 3).
     """
-    from .geometry import bounding_box, sample_near_surface, sample_uniform
     box = bounding_box(vertices, 0.1) if bounds is None else bounds
     near = (2 * n) // 3
     pts = torch.cat([sample_near_surface(vertices, faces, near, (0.003, 0.01), seed),
@@ -285,7 +194,6 @@ def udf_training_data(vertices: torch.Tensor, faces: torch.Tensor, n: int = 24_0
     42% at sigma 3 mm, 42% at 2 cm, 8% at 8 cm around the surface, 8% uniform in the box.
     Returns points (n, 3), distances (n,), bounds (2, 3).
     """
-    from .geometry import bounding_box, sample_near_surface, sample_uniform, unsigned_distance
     box = bounding_box(vertices, 0.1) if bounds is None else bounds
     counts = [int(0.42 * n), int(0.42 * n), int(0.08 * n)]
     parts = [sample_near_surface(vertices, faces, k, (s,), seed + i)
@@ -307,7 +215,7 @@ def _fit_field(net, points, targets, loss, steps, batch, lr, seed, desc, progres
     return net.eval(), history
 
 
-def fit_occupancy(points: torch.Tensor, labels: torch.Tensor, bounds: torch.Tensor, steps: int = 600,
+def train_occupancy_network(points: torch.Tensor, labels: torch.Tensor, bounds: torch.Tensor, steps: int = 600,
                   batch: int = 2048, lr: float = 3e-3, hidden: int = 64, layers: int = 3,
                   freqs: int = 4, seed: int = 0, progress: bool = True):
     """Fit an OccupancyNetwork with binary cross-entropy, BCE(sigmoid(h(p)), o).
@@ -323,7 +231,7 @@ def fit_occupancy(points: torch.Tensor, labels: torch.Tensor, bounds: torch.Tens
                       seed, "occupancy network", progress)
 
 
-def fit_udf(points: torch.Tensor, distances: torch.Tensor, bounds: torch.Tensor, steps: int = 600,
+def train_udf(points: torch.Tensor, distances: torch.Tensor, bounds: torch.Tensor, steps: int = 600,
             batch: int = 2048, lr: float = 3e-3, hidden: int = 64, layers: int = 3, freqs: int = 4,
             seed: int = 0, progress: bool = True):
     """Fit a UDFNetwork with the L1 loss |h(p) - min(u(p), clamp)| (NDF's loss, on h).
@@ -406,7 +314,6 @@ def dense_point_cloud(udf, bounds: torch.Tensor, n_points: int = 50_000, n_init:
     Returns points (M, 3) (M <= n_points) and a history: one dict per round with
     "kept" (points kept), "tried" and "median_u" (median u of the kept points).
     """
-    from .geometry import sample_uniform
     check_tensor("bounds", bounds, (2, "D"))
     if n_points < 1 or n_init < 1 or rounds < 1:
         raise ValueError(f"expected n_points, n_init, rounds >= 1, got {n_points}, {n_init}, {rounds}")
@@ -602,11 +509,10 @@ def curve_distance(points: torch.Tensor, curve: torch.Tensor) -> torch.Tensor:
     check_tensor("curve", curve, ("M", 2))
     if len(curve) < 2:
         raise ValueError("curve: expected a polyline of at least 2 points (M, 2)")
-    from scipy.spatial import cKDTree
     c = curve.double().numpy()
     p = points.detach().double().numpy()
-    _, near = cKDTree(c).query(p, k=min(4, len(c)))
-    near = near.reshape(len(p), -1)
+    _, near = nearest(p, c, k=min(4, len(c)))
+    near = near.reshape(len(p), -1).numpy()
     best = np.full(len(p), np.inf)
     for k in range(near.shape[1]):
         for j in (near[:, k] - 1, near[:, k]):           # the segments on both sides of the vertex
@@ -621,10 +527,10 @@ def curve_distance(points: torch.Tensor, curve: torch.Tensor) -> torch.Tensor:
 CURVE_BOX = torch.tensor([[-1.0, -1.0], [1.0, 1.0]])
 
 
-def fit_curve_udf(curve: torch.Tensor, n: int = 6000, steps: int = 500, hidden: int = 64,
+def train_curve_udf(curve: torch.Tensor, n: int = 6000, steps: int = 500, hidden: int = 64,
                   layers: int = 3, freqs: int = 4, seed: int = 0, progress: bool = True):
     """A UDF u(x, y) of a planar curve: half the points near it (sigma 0.02, 0.1), half uniform
-    in [-1, 1]^2, L1 on the distance to the polyline (fit_udf). curve (M, 2).
+    in [-1, 1]^2, L1 on the distance to the polyline (train_udf). curve (M, 2).
     Returns (network, loss history)."""
     check_tensor("curve", curve, ("M", 2))
     g = _generator(seed)
@@ -633,7 +539,7 @@ def fit_curve_udf(curve: torch.Tensor, n: int = 6000, steps: int = 500, hidden: 
     near = curve[idx] + sig * torch.randn(n // 2, 2, generator=g)
     uniform = CURVE_BOX[0] + 2 * torch.rand(n - n // 2, 2, generator=g)
     pts = torch.cat([near, uniform])
-    return fit_udf(pts, curve_distance(pts, curve), CURVE_BOX, steps=steps, batch=1024, hidden=hidden,
+    return train_udf(pts, curve_distance(pts, curve), CURVE_BOX, steps=steps, batch=1024, hidden=hidden,
                    layers=layers, freqs=freqs, seed=seed, progress=progress)
 
 
@@ -669,7 +575,7 @@ def curve_from_udf(udf, xs: torch.Tensor, y_range=(-1.0, 1.0), epsilon: float = 
     return torch.cat(hits) if hits else torch.zeros(0, 2)
 
 
-def fit_regression(points: torch.Tensor, steps: int = 500, hidden: int = 64, layers: int = 3,
+def train_regression(points: torch.Tensor, steps: int = 500, hidden: int = 64, layers: int = 3,
                    seed: int = 0, progress: bool = True):
     """Ordinary regression y = h(x) with the squared loss (h(x_i) - y_i)^2 on points (N, 2).
 
@@ -695,95 +601,8 @@ def fit_regression(points: torch.Tensor, steps: int = 500, hidden: int = 64, lay
     return h, history
 
 
-# ================================================================ claims
-
-@dataclasses.dataclass
-class OpenSurfaceResult:
-    """What ``open_surface_claim`` measured and built.
-
-    table: {"UDF (dense points)" | "occupancy (marching cubes)": {metric: value}} with
-        chamfer_l1_mm, accuracy_mm, completeness_mm, chamfer_l2_mm2, precision_1cm,
-        recall_1cm (precision: share of the reconstruction within 1 cm of the garment).
-    median_projected_mm: median distance of the projected UDF points to the garment.
-    """
-    table: dict
-    median_projected_mm: float
-    garment: tuple
-    udf: UDFNetwork
-    occupancy: OccupancyNetwork
-    cloud: torch.Tensor
-    occupancy_mesh: tuple
-    history: list
-    bounds: torch.Tensor
-
-
-def _scores(pred: torch.Tensor, gt: torch.Tensor) -> dict:
-    from .metrics import chamfer, fscore
-    c, f = chamfer(pred, gt), fscore(pred, gt, 0.01)
-    return {"chamfer_l1_mm": 1000 * c["chamfer_l1"], "accuracy_mm": 1000 * c["accuracy"],
-            "completeness_mm": 1000 * c["completeness"], "chamfer_l2_mm2": 1e6 * c["chamfer_l2"],
-            "precision_1cm": f["precision"], "recall_1cm": f["recall"]}
-
-
-def open_surface_claim(kind: str = "shirt", seed: int = 0, n_train: int = 24_000, steps: int = 600,
-                       hidden: int = 64, layers: int = 3, freqs: int = 4, resolution: int = 64,
-                       n_eval: int = 50_000, progress: bool = True) -> OpenSurfaceResult:
-    """Occupancy vs UDF on an open garment (rest-pose body, ``vatutor.garments``).
-
-    Both fields are the same MLP (layers x hidden, positional encoding with ``freqs``),
-    trained for the same steps on n_train points:
-    - occupancy: BCE on ray-parity labels (``occupancy_labels``), surface by marching
-      cubes at 1/2 on a resolution^3 grid, n_eval points sampled on it;
-    - UDF: L1 on clamped distances, n_eval dense points by ``dense_point_cloud``.
-    Both are compared with n_eval points sampled on the true garment.
-    Claims: the UDF's Chamfer-L1 is below the occupancy's; the projected points lie
-    within 2 mm of the garment (median).
-    """
-    from .garments import garment
-    from .geometry import sample_surface, unsigned_distance
-    v, f = garment(kind)
-    pts, dist, box = udf_training_data(v, f, n_train, seed=seed)
-    udf, _ = fit_udf(pts, dist, box, steps, hidden=hidden, layers=layers, freqs=freqs, seed=seed,
-                     progress=progress)
-    opts, labels, _ = occupancy_training_data(v, f, n_train, box, seed=seed + 10)
-    occ, _ = fit_occupancy(opts, labels, box, steps, hidden=hidden, layers=layers, freqs=freqs,
-                           seed=seed, progress=progress)
-    cloud, history = dense_point_cloud(udf, box, n_eval, seed=seed)
-    (mv, mf), = meshes_at_levels(occ.probability, box, [0.5], resolution)
-    gt, *_ = sample_surface(v, f, n_eval, seed + 20)
-    table = {"UDF (dense points)": _scores(cloud, gt)}
-    if len(mf):
-        table["occupancy (marching cubes)"] = _scores(sample_surface(mv, mf, n_eval, seed + 21)[0], gt)
-    else:
-        table["occupancy (marching cubes)"] = {k: math.inf for k in table["UDF (dense points)"]}
-    median = 1000 * float(unsigned_distance(cloud, v, f).median()) if len(cloud) else math.inf
-    return OpenSurfaceResult(table, median, (v, f), udf, occ, cloud, (mv, mf), history, box)
-
-
-def function_regression_claim(kind: str = "spiral", seed: int = 0, steps: int = 500,
-                              n_query: int = 400, progress: bool = True) -> dict:
-    """Ordinary regression y = h(x) vs the zero set of a UDF u(x, y) on a multi-valued curve.
-
-    Both read out points: (x, h(x)) for n_query x in the curve's x-range, and the hits of
-    curve_from_udf along the same x. Scores (in curve units, the box is [-1, 1]^2):
-    accuracy (mean distance of the read-out points to the curve), completeness (mean
-    distance of the curve's points to the read-out points) and their mean, Chamfer-L1.
-    Returns {"regression": {...}, "UDF": {...}, "curve", "h", "udf", "udf_points", "xs"}.
-    """
-    from .metrics import nearest_distances
-    curve = curve_points(kind)
-    udf, _ = fit_curve_udf(curve, steps=steps, seed=seed, progress=progress)
-    h, _ = fit_regression(curve, steps=steps, seed=seed, progress=progress)
-    xs = torch.linspace(float(curve[:, 0].min()), float(curve[:, 0].max()), n_query)
-    reg_points = torch.stack([xs, h(xs)], -1)
-    udf_points = curve_from_udf(udf, xs)
-    out = {"curve": curve, "h": h, "udf": udf, "udf_points": udf_points, "xs": xs}
-    pad = lambda p: torch.cat([p, torch.zeros(len(p), 1)], 1)  # noqa: E731  (3D for the KD-tree)
-    for name, p in (("regression", reg_points), ("UDF", udf_points)):
-        if len(p) == 0:
-            out[name] = {"accuracy": math.inf, "completeness": math.inf, "chamfer_l1": math.inf}
-            continue
-        acc = float(curve_distance(p, curve).double().mean())
-        comp = float(nearest_distances(pad(curve), pad(p))[0].mean())
-        out[name] = {"accuracy": acc, "completeness": comp, "chamfer_l1": (acc + comp) / 2}
-    return out
+# old names (kept so that code written against them still runs)
+fit_occupancy = train_occupancy_network
+fit_udf = train_udf
+fit_curve_udf = train_curve_udf
+fit_regression = train_regression

@@ -5,7 +5,11 @@
 - ``positional_encoding``: gamma(x) = (x, sin(2^k pi x), cos(2^k pi x))_{k<L}
 - ``Siren``: h_{l+1} = sin(omega_0 (W_l h_l + b_l)), omega_0 = 30, with the
   SIREN initialisation (first layer U(-1/n, 1/n), others U(+-sqrt(6/n)/omega_0))
+- ``BoxField``: f(x) = MLP(gamma((x - c) / s)), c the centre of a box and s its half
+  largest side (the course's coordinate-network field; -> logits or distances)
 - ``fit``: Adam on a loss closure, with a tqdm progress bar
+- ``seeded``: run a block with torch's global generator seeded, then restore it
+  (network initialisation without reseeding the caller's RNG)
 """
 from __future__ import annotations
 
@@ -15,8 +19,25 @@ from typing import Callable
 
 import torch
 from torch import nn
+from tqdm.auto import tqdm
 
-__all__ = ["MLP", "positional_encoding", "PositionalEncoding", "Siren", "fit", "flush_denormals"]
+from .checks import check_tensor
+
+__all__ = ["MLP", "positional_encoding", "PositionalEncoding", "Siren", "BoxField", "fit", "flush_denormals",
+           "seeded"]
+
+
+@contextlib.contextmanager
+def seeded(seed: int):
+    """Inside, torch's global generator starts from ``seed``; on exit the caller's state is back.
+
+    For code that draws from the global generator (``nn.Linear``'s initialisation,
+    a loss closure): the result depends on ``seed`` only, and the caller's random
+    stream is left as it was (no global reseeding).
+    """
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(int(seed))
+        yield
 
 
 @contextlib.contextmanager
@@ -118,25 +139,58 @@ class Siren(nn.Module):
         return self.out(h)
 
 
+class BoxField(nn.Module):
+    """A coordinate network on a box: h(x) = MLP(gamma((x - c) / s)) (softplus, beta 100).
+
+    c = (lo + hi) / 2 is the centre of bounds (2, D) and s = max_a (hi_a - lo_a) / 2, so
+    the box maps into [-1, 1]^D; gamma is ``positional_encoding`` with ``freqs``
+    frequencies. skip: hidden layers that see the encoded input again (DeepSDF);
+    outside: if given, the value of h outside the box (e.g. -20, an empty logit)
+    instead of the MLP's extrapolation.
+
+    ``raw``: x (..., D) -> h(x) (...,). Subclasses choose the final non-linearity.
+    """
+
+    def __init__(self, bounds: torch.Tensor, hidden: int = 64, layers: int = 3, freqs: int = 4,
+                 out_bias: float = 0.0, skip: tuple = (), outside: float | None = None):
+        super().__init__()
+        check_tensor("bounds", bounds, (2, "D"))
+        dim = bounds.shape[1]
+        self.freqs, self.outside = freqs, outside
+        self.register_buffer("bounds", bounds.float().clone())
+        self.register_buffer("centre", bounds.float().mean(0))
+        self.register_buffer("scale", (bounds[1] - bounds[0]).float().max() / 2)
+        self.mlp = MLP(dim * (2 * freqs + 1), 1, hidden, layers, "softplus", skip=skip, out_bias=out_bias)
+
+    def raw(self, x: torch.Tensor) -> torch.Tensor:
+        """The MLP's output before the final non-linearity.  x (..., D) -> (...,)."""
+        if x.shape[-1] != self.centre.shape[0]:
+            raise ValueError(f"x: expected points (..., {self.centre.shape[0]}), got {tuple(x.shape)}")
+        out = self.mlp(positional_encoding((x - self.centre) / self.scale, self.freqs))[..., 0]
+        if self.outside is None:
+            return out
+        inside = ((x >= self.bounds[0]) & (x <= self.bounds[1])).all(-1)
+        return torch.where(inside, out, torch.full_like(out, self.outside))
+
+
 def fit(model: nn.Module, loss_fn: Callable[[int], torch.Tensor], steps: int = 500,
         lr: float = 1e-3, seed: int = 0, desc: str = "training", progress: bool = True,
         params=None, lr_decay: float = 1.0) -> list:
     """Minimise loss_fn(step) with Adam for ``steps`` steps; returns the loss per step.
 
-    loss_fn draws its own batch (seeded through torch's global generator,
-    which is seeded here) and returns a scalar tensor. A progress bar
+    loss_fn draws its own batch (from its own Generator, or from torch's global
+    generator, which is seeded with ``seed`` inside ``seeded`` here, so the caller's
+    random stream is left untouched) and returns a scalar tensor. A progress bar
     (tqdm.auto) shows the running loss; it stays quiet when not interactive.
     lr_decay: the learning rate is multiplied by this factor over the run
     (exponentially).
     """
-    from tqdm.auto import tqdm
-    torch.manual_seed(seed)
     opt = torch.optim.Adam(model.parameters() if params is None else params, lr=lr)
     gamma = lr_decay ** (1 / max(steps, 1))
     sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma)
     history = []
     bar = tqdm(range(steps), desc=desc, disable=not progress, leave=False, mininterval=0.5)
-    with flush_denormals():
+    with seeded(seed), flush_denormals():
         _train(bar, opt, sched, loss_fn, history, desc)
     bar.close()
     return history

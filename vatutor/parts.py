@@ -33,19 +33,17 @@ from typing import NamedTuple
 import torch
 from torch import nn
 
-from .body import BodyModel, lbs, load
+from .body import BodyModel, default_body, lbs, load
 from .checks import check_tensor
-from .geometry import bounding_box, inside_mesh, sample_near_surface, sample_uniform
-from .metrics import iou
-from .nn import MLP, fit
+from .geometry import bounding_box, labelled_points, nearest
+from .nn import MLP, fit, seeded
 
 __all__ = ["to_bone_frames", "root_in_bone_frames", "max_composition", "softmax_blend",
            "part_boxes", "inside_boxes", "neighbours", "PartNetworks", "Unstructured",
            "PiecewiseRigid", "PiecewiseDeformable", "BoxedParts", "make_model", "KINDS",
            "OccupancyData", "occupancy_dataset", "train_occupancy", "EvaluationSet",
-           "evaluation_set", "iou_table", "joint_band_table", "composition_table",
-           "part_label_accuracy", "articulated_experiment", "Experiment", "predict", "LIMB_JOINTS",
-           "PART_SCALE", "BOX_SCALE", "BOX_PADDING", "format_table"]
+           "evaluation_set", "part_label_accuracy", "predict", "LIMB_JOINTS",
+           "PART_SCALE", "BOX_SCALE", "BOX_PADDING"]
 
 PART_SCALE = 0.25          # metres; local coordinates are divided by it
 BOX_PADDING = 1.125        # COAP pads each part box by this factor about its centre
@@ -232,7 +230,7 @@ class _BodyParts(nn.Module):
 
     def __init__(self, body: BodyModel | None = None):
         super().__init__()
-        body = body if body is not None else BodyModel()
+        body = body if body is not None else default_body()
         a = body.asset
         labels = torch.as_tensor(a.part_labels)
         rest = body.v_template
@@ -383,7 +381,7 @@ class BoxedParts(PiecewiseDeformable):
     def __init__(self, body: BodyModel | None = None, hidden: int = 40, layers: int = 2,
                  composition: str = "softmax", sharpness: float = 5.0, code: int = 4,
                  markers: int = 6, seed: int = 0):
-        body = body if body is not None else BodyModel()
+        body = body if body is not None else default_body()
         super().__init__(body, hidden, layers, composition, sharpness, code)
         labels = torch.as_tensor(body.asset.part_labels)
         J = self.num_parts
@@ -447,8 +445,8 @@ def make_model(kind: str, body: BodyModel | None = None, seed: int = 0, **kwargs
     """A freshly initialised model of one kind: "U", "R", "D" or "C" (seeded)."""
     if kind not in KINDS:
         raise ValueError(f"kind: expected one of {', '.join(KINDS)}, got {kind!r}")
-    torch.manual_seed(seed)
-    return KINDS[kind](body, **kwargs)
+    with seeded(seed):
+        return KINDS[kind](body, **kwargs)
 
 
 # ---------------------------------------------------------------- data
@@ -482,18 +480,16 @@ def occupancy_dataset(pose: torch.Tensor, n_uniform: int = 4000, n_near: int = 8
 
     pose (P, J, 3)  ->  OccupancyData with N = n_uniform + n_near points per pose.
     """
-    from scipy.spatial import cKDTree
-    body = body if body is not None else BodyModel()
+    body = body if body is not None else default_body()
     labels = torch.as_tensor(body.asset.part_labels)
     out = _posed(body, pose)
     pts, occ, part = [], [], []
     for i, v in enumerate(out.vertices):
-        box = bounding_box(v, padding)
-        p = torch.cat([sample_uniform(n_uniform, box, seed + 2 * i),
-                       sample_near_surface(v, body.faces, n_near, sigmas, seed + 2 * i + 1)])
+        p, inside = labelled_points(v, body.faces, bounding_box(v, padding), n_uniform, n_near, sigmas,
+                                    seed + 2 * i, seed + 2 * i + 1)
         pts.append(p)
-        occ.append(inside_mesh(p, v, body.faces).float())
-        part.append(labels[torch.as_tensor(cKDTree(v.numpy()).query(p.numpy())[1])])
+        occ.append(inside.float())
+        part.append(labels[nearest(p, v)[1]])
     return OccupancyData(torch.stack(pts), torch.stack(occ), torch.stack(part), out.transforms,
                          out.vertices, pose)
 
@@ -570,14 +566,14 @@ def evaluation_set(pose: torch.Tensor, n: int = 20000, sigma: float = 0.01, padd
     """n uniform points in the padded box and n near-surface points (sigma) per pose, with
     their exact inside/outside labels (``metrics.occupancy_iou``'s protocol, sampled once
     so that several models are scored on the same points).  pose (P, J, 3)."""
-    body = body if body is not None else BodyModel()
+    body = body if body is not None else default_body()
     out = _posed(body, pose)
     U, Nr, Uo, No = [], [], [], []
     for i, v in enumerate(out.vertices):
-        u = sample_uniform(n, bounding_box(v, padding), seed + 2 * i)
-        s = sample_near_surface(v, body.faces, n, (sigma,), seed + 2 * i + 1)
-        U.append(u), Nr.append(s)
-        Uo.append(inside_mesh(u, v, body.faces)), No.append(inside_mesh(s, v, body.faces))
+        p, inside = labelled_points(v, body.faces, bounding_box(v, padding), n, n, (sigma,),
+                                    seed + 2 * i, seed + 2 * i + 1)
+        U.append(p[:n]), Nr.append(p[n:])
+        Uo.append(inside[:n]), No.append(inside[n:])
     return EvaluationSet(torch.stack(U), torch.stack(Nr), torch.stack(Uo), torch.stack(No),
                          out.transforms, out.joints, out.vertices)
 
@@ -590,86 +586,6 @@ def predict(model, points: torch.Tensor, transforms: torch.Tensor, chunk: int = 
     return torch.cat(out, 1)
 
 
-_PREDICTIONS: dict = {}   # (id(model), id(points), kwargs) -> (model, points, prediction)
-
-
-def _cached_predict(model, points, transforms, **kwargs):
-    """predict(), remembered for the last few (model, point set) pairs so that the IoU and
-    joint-band tables of the same models do not evaluate the networks twice."""
-    key = (id(model), id(points), tuple(sorted(kwargs.items())))
-    hit = _PREDICTIONS.get(key)
-    if hit is not None and hit[0] is model and hit[1] is points and hit[3] == _version(model):
-        return hit[2]
-    out = predict(model, points, transforms, **kwargs)
-    if len(_PREDICTIONS) > 64:
-        _PREDICTIONS.clear()
-    _PREDICTIONS[key] = (model, points, out, _version(model))
-    return out
-
-
-def _version(model) -> tuple:
-    return tuple(p._version for p in model.parameters()) + (getattr(model, "sharpness", None),)
-
-
-def _mean_iou(model, ev: EvaluationSet, **kwargs) -> dict:
-    res = {}
-    for name, pts, occ in (("iou_uniform", ev.uniform, ev.uniform_occ), ("iou_near", ev.near, ev.near_occ)):
-        res[name] = float(iou(_cached_predict(model, pts, ev.transforms, **kwargs) >= 0.5, occ).mean())
-    return res
-
-
-def iou_table(models: dict, sets: dict) -> dict:
-    """IoU (uniform and near-surface, threshold 0.5, mean over poses) of every model on every set.
-
-    models {name: model}; sets {split name: EvaluationSet}.
-    Returns {model name: {split name: {"iou_uniform": ..., "iou_near": ...}}}.
-    """
-    return {m: {s: _mean_iou(model, ev) for s, ev in sets.items()} for m, model in models.items()}
-
-
-def composition_table(model, ev: EvaluationSet, sharpness=(1.0, 5.0)) -> dict:
-    """IoU of one part model with the hard max and with soft blends of several sharpness s.
-
-    Returns {"max": {...}, "softmax s=5": {...}, ...} with iou_uniform and iou_near.
-    """
-    out = {"max": _mean_iou(model, ev, composition="max")}
-    keep = model.sharpness
-    try:
-        for s in sharpness:
-            model.sharpness = float(s)
-            out[f"softmax s={s:g}"] = _mean_iou(model, ev, composition="softmax")
-    finally:
-        model.sharpness = keep
-    return out
-
-
-def joint_band_table(models: dict, ev: EvaluationSet, near: float = 0.08, far: float = 0.16,
-                     joints=LIMB_JOINTS) -> dict:
-    """Error at joints vs away from them, on the near-surface points.
-
-    d(p) = min over the limb joints k of |p - j_k(theta)| (posed joints). Points
-    with d < ``near`` form the joint band, points with d > ``far`` the rest.
-    In each band: error = fraction of points whose label O >= 0.5 is wrong,
-    and IoU. Returns {model: {"error_joints", "error_away", "iou_joints", "iou_away",
-    "points_joints", "points_away"}} (errors and IoU pooled over poses).
-    """
-    names = load().joint_names
-    ids = [names.index(j) for j in joints]
-    d = torch.cdist(ev.near, ev.joints[:, ids]).min(-1).values          # (P, n)
-    bands = {"joints": d < near, "away": d > far}
-    out = {}
-    for m, model in models.items():
-        pred = _cached_predict(model, ev.near, ev.transforms) >= 0.5
-        row = {}
-        for b, mask in bands.items():
-            p, t = pred[mask], ev.near_occ[mask]
-            row[f"error_{b}"] = float((p != t).double().mean())
-            row[f"iou_{b}"] = float(iou(p, t))
-            row[f"points_{b}"] = int(mask.sum())
-        out[m] = row
-    return out
-
-
 @torch.no_grad()
 def part_label_accuracy(model, ev: EvaluationSet) -> float:
     """Fraction of surface vertices whose winning part argmax_b o_b is the skinning argmax."""
@@ -679,55 +595,3 @@ def part_label_accuracy(model, ev: EvaluationSet) -> float:
     return float((got == labels.repeat(len(ev.vertices))).double().mean())
 
 
-def format_table(table: dict, digits: int = 3) -> str:
-    """A nested {row: {split: {metric: value}}} or {row: {metric: value}} table as text."""
-    rows = list(table)
-    first = table[rows[0]]
-    nested = isinstance(next(iter(first.values())), dict)
-    if nested:
-        cols = [(s, k) for s, d in first.items() for k in d]
-        head = ["model"] + [f"{s}:{k}" for s, k in cols]
-        body = [[r] + [f"{table[r][s][k]:.{digits}f}" for s, k in cols] for r in rows]
-    else:
-        cols = list(first)
-        head = ["model"] + cols
-        body = [[r] + [(f"{table[r][c]:.{digits}f}" if isinstance(table[r][c], float)
-                        else str(table[r][c])) for c in cols] for r in rows]
-    widths = [max(len(x[i]) for x in [head] + body) for i in range(len(head))]
-    return "\n".join("  ".join(c.rjust(w) for c, w in zip(line, widths)) for line in [head] + body)
-
-
-# ---------------------------------------------------------------- the seeded claims
-
-class Experiment(NamedTuple):
-    models: dict        # {"U": model, "R": ..., "D": ..., "C": ...}
-    sets: dict          # {"test_in": EvaluationSet, "test_ood": EvaluationSet}
-    iou: dict           # iou_table(models, sets)
-    bands: dict         # joint_band_table on test_in and test_ood: {split: {model: {...}}}
-    losses: dict        # training loss curves
-
-
-def articulated_experiment(kinds=("U", "R", "D", "C"), n_train: int = 16, n_test: int = 4,
-                           steps: int = 300, n_eval: int = 10000, seed: int = 0,
-                           progress: bool = True, dense_parts: float = 10.0, lr: float = 1e-2,
-                           steps_by_kind: dict | None = None) -> Experiment:
-    """Train each model kind on ``split("train", n_train)`` and score it on
-    ``split("test_in", n_test)`` and ``split("test_ood", n_test)`` (seeded, deterministic).
-
-    Claims it measures: D >= R in IoU on test_in; U loses the most IoU from
-    test_in to test_ood; R errs more near the limb joints than away from them.
-    """
-    from .poses import split
-    body = BodyModel()
-    data = occupancy_dataset(split("train", n_train), seed=seed, body=body)
-    sets = {s: evaluation_set(split(s, n_test), n_eval, seed=seed + 1000, body=body)
-            for s in ("test_in", "test_ood")}
-    models, losses = {}, {}
-    for k in kinds:
-        models[k] = make_model(k, body, seed=seed)
-        n = (steps_by_kind or {}).get(k, steps)
-        losses[k] = train_occupancy(models[k], data, n, lr=lr, seed=seed, progress=progress,
-                                    dense_parts=dense_parts)
-    table = iou_table(models, sets)
-    bands = {s: joint_band_table(models, ev) for s, ev in sets.items()}
-    return Experiment(models, sets, table, bands, losses)

@@ -29,33 +29,31 @@ Notation (POP, SCALE):
   sees two different inputs for the same body point and puts two different points there.
 
 Shapes: B poses, R map resolution, N points (texels), M scan points, V vertices, J joints.
+The lecture's seeded claims (POP vs LBS, the seam gap, timings) live in
+``vatutor.experiments.lecture08``.
 """
 from __future__ import annotations
 
-import math
-import time
 from typing import NamedTuple
 
 import numpy as np
 import torch
 from torch import nn
 
-from scipy.spatial import cKDTree
-
-from .body import BodyModel, lbs, load
+from .body import load
 from .checks import check_tensor
-from .clothing import clothed_mesh, clothed_scan, garment_template, skin_template
-from .geometry import mesh_from_field, vertex_normals
-from .metrics import chamfer, nearest_distances
-from .nn import MLP, fit, positional_encoding
-from .poses import split
+from .clothing import clothed_scan
+from .geometry import nearest
+from .metrics import chamfer
+from .nn import MLP, fit, positional_encoding, seeded
 
 __all__ = ["UVRaster", "uv_rasterize", "texel_uv", "barycentric_lookup", "posmap", "lbs_frames",
            "scale_frames", "nearest_rotation", "local_to_world", "sample_texels", "uv_islands",
            "nearest_neighbors", "chamfer_scan_to_model", "point_to_plane", "normal_l1",
            "residual_l2", "pop_losses", "PoseEncoder", "POPDecoder", "PointOutput",
            "ClothingData", "make_dataset", "train_pop", "decode", "evaluate_points",
-           "seam_edges", "SeamSamples", "seam_samples", "seam_gap", "pop_vs_lbs", "representation_timings", "frame_jumps"]
+           "seam_edges", "SeamSamples", "seam_samples", "frame_jumps",
+           "texel_neighbour_pairs"]
 
 
 # ---------------------------------------------------------------- UV position maps
@@ -230,11 +228,24 @@ def local_to_world(frames: torch.Tensor, residuals: torch.Tensor, body_points: t
     return (frames @ residuals[..., None])[..., 0] + body_points
 
 
+def texel_neighbour_pairs(raster: UVRaster) -> torch.Tensor:
+    """Index pairs (P, 2) of horizontally and vertically adjacent valid texels, into the
+    valid texels in row-major order."""
+    R = raster.mask.shape[0]
+    idx = torch.full((R, R), -1, dtype=torch.long)
+    idx[raster.mask] = torch.arange(int(raster.mask.sum()))
+    pairs = []
+    for a, b in ((idx[:, :-1], idx[:, 1:]), (idx[:-1], idx[1:])):
+        ok = (a >= 0) & (b >= 0)
+        pairs.append(torch.stack([a[ok], b[ok]], 1))
+    return torch.cat(pairs)
+
+
 def frame_jumps(frames: torch.Tensor, raster: UVRaster) -> torch.Tensor:
     """Angle (radians) between the frames of 4-neighbour valid texels, one value per pair:
     theta = arccos((tr(T_a^T T_b) - 1) / 2).  frames (N, 3, 3) in the order of the valid
     texels (row-major) -> (P,)."""
-    pairs = _neighbour_pairs(raster)
+    pairs = texel_neighbour_pairs(raster)
     tr = (frames[pairs[:, 0]] * frames[pairs[:, 1]]).sum((-1, -2))
     return torch.arccos(((tr - 1) / 2).clamp(-1, 1))
 
@@ -312,10 +323,9 @@ def nearest_neighbors(source: torch.Tensor, target: torch.Tensor, method: str = 
         raise ValueError(f"method: expected 'kdtree' or 'brute', got {method!r}")
     B, N, M = source.shape[0], source.shape[1], target.shape[1]
     if method == "kdtree":
-        s_np, t_np = source.detach().double().numpy(), target.detach().double().numpy()
-        s2t = np.stack([cKDTree(t_np[b]).query(s_np[b])[1] for b in range(B)])
-        t2s = np.stack([cKDTree(s_np[b]).query(t_np[b])[1] for b in range(B)])
-        return torch.as_tensor(s2t, dtype=torch.long), torch.as_tensor(t2s, dtype=torch.long)
+        s2t = torch.stack([nearest(source[b], target[b])[1] for b in range(B)])
+        t2s = torch.stack([nearest(target[b], source[b])[1] for b in range(B)])
+        return s2t, t2s
     s2t = torch.empty(B, N, dtype=torch.long)
     best = torch.full((B, M), float("inf"), dtype=source.dtype)
     t2s = torch.zeros(B, M, dtype=torch.long)
@@ -571,8 +581,8 @@ def train_pop(data: ClothingData, steps: int = 300, batch: int = 4, points: int 
     scan points of each; loss ``pop_losses``. Adam, learning rate decayed 10x over the run.
     Returns (model, loss history).
     """
-    torch.manual_seed(seed)
-    model = POPDecoder(len(data.outfits), data.raster.mask.shape[0], **model_kw)
+    with seeded(seed):
+        model = POPDecoder(len(data.outfits), data.raster.mask.shape[0], **model_kw)
     S, N, M = len(data.outfit), len(data.uv), data.scan.shape[1]
     g = torch.Generator().manual_seed(seed)
 
@@ -602,41 +612,7 @@ def evaluate_points(points: torch.Tensor, scan: torch.Tensor) -> dict:
             "chamfer_mm": float((acc + comp) / 2)}
 
 
-# ---------------------------------------------------------------- claim 1: POP vs LBS
-
-def pop_vs_lbs(resolution: int = 64, query_resolution: int = 128, train_poses: int = 16,
-               test_poses: int = 8, steps: int = 300, n_scan: int = 8000, n_eval: int = 40000,
-               seed: int = 0, progress: bool = True, test_split: str = "test_in", **train_kw) -> dict:
-    """POP's decoded points vs plain LBS of the garment template on unseen poses.
-
-    Trains on ``train_poses`` poses of poses.split("train") (each outfit), tests on
-    ``test_poses`` poses of ``test_split``, against test scans of ``n_eval`` points (dense, so
-    that the scan's own sampling adds little to the distances). The LBS baseline skins each
-    outfit's rest-pose scan (as many points as POP decodes) with its nearest body vertex's
-    weights. Returns
-    {"pop": {model_to_scan_mm, scan_to_model_mm, chamfer_mm}, "lbs": {...}, "model", "train",
-    "test", "history"} (mean over test samples).
-    """
-    body = BodyModel()
-    train = make_dataset(body, split("train", train_poses, seed), resolution=resolution,
-                         n_scan=n_scan, seed=seed, query_resolution=query_resolution)
-    test = make_dataset(body, split(test_split, test_poses), resolution=resolution,
-                        n_scan=n_eval, seed=seed + 7, query_resolution=query_resolution)
-    model, history = train_pop(train, steps=steps, seed=seed, progress=progress, **train_kw)
-    with torch.no_grad():
-        pop_pts = decode(model, test).points
-    P = len(test.pose) // len(test.outfits)
-    lbs_pts = []
-    for k, name in enumerate(test.outfits):
-        tpl = garment_template(body, name, n=len(test.uv), seed=seed + 3)
-        lbs_pts.append(skin_template(tpl, test.transforms[k * P:(k + 1) * P])[0])
-    lbs_pts = torch.cat(lbs_pts)
-    return {"pop": evaluate_points(pop_pts, test.scan), "lbs": evaluate_points(lbs_pts, test.scan),
-            "model": model, "train": train, "test": test, "history": history,
-            "lbs_points": lbs_pts}
-
-
-# ---------------------------------------------------------------- claim 2: seams
+# ---------------------------------------------------------------- seams
 
 def seam_edges(faces: torch.Tensor, uv_faces: torch.Tensor) -> torch.Tensor:
     """Mesh edges cut by the UV layout: edges whose two faces give an end point different UV
@@ -693,123 +669,3 @@ def seam_samples(samples_per_edge: int = 2) -> SeamSamples:
     return SeamSamples(*(torch.stack(t) for t in zip(*out)))
 
 
-def seam_gap(model: POPDecoder, data: ClothingData, index=None, samples_per_edge: int = 2,
-             margin: float = 0.03) -> dict:
-    """The seam gap, measured. Every body point p on a UV cut is decoded twice, from its UV
-    position on either side of the cut: x_A = T r(u_A) + p and x_B = T r(u_B) + p, and
-
-        gap = |x_A - x_B|       (0 for a decoder that is continuous across the cut).
-
-    It is compared with the average point spacing elsewhere: the mean distance from a decoded
-    point to its nearest decoded neighbour, over texels whose body point is more than ``margin``
-    metres from every seam. Also reported: the mean distance between the decoded points of
-    4-neighbour texels ("grid_spacing_mm", the texel footprint, a looser scale) and the
-    nearest-neighbour spacing of the body points themselves ("body_spacing_mm").
-
-    Returns means over the samples ``index`` (default all) in mm: {"gap_mm", "gap_p90_mm",
-    "spacing_mm", "grid_spacing_mm", "ratio" (gap / spacing), "body_spacing_mm",
-    "seam_points"}, and the decoded seam points "seam_a", "seam_b"
-    (B, S, 3) for pictures.
-    """
-    body = BodyModel()
-    ss = seam_samples(samples_per_edge)
-    idx = torch.arange(len(data.outfit)) if index is None else torch.as_tensor(index).reshape(-1)
-    out = body(pose=data.pose[idx])
-    p = barycentric_lookup(out.vertices, body.faces, ss.face[0], ss.bary[0])
-    T = lbs_frames(body.lbs_weights, body.faces, ss.face[0], ss.bary[0], out.transforms)
-    with torch.no_grad():
-        xa = decode(model, data, idx, ss.uv[0], ss.island[0], p, T).points
-        xb = decode(model, data, idx, ss.uv[1], ss.island[1], p, T).points
-        grid = decode(model, data, idx).points
-    gap = (xa - xb).norm(dim=-1)
-    spacing, body_spacing = [], []
-    for b in range(len(idx)):
-        far = cKDTree(p[b].numpy()).query(data.body_points[idx[b]].numpy())[0] > margin
-        for pts, acc in ((grid[b], spacing), (data.body_points[idx[b]], body_spacing)):
-            d = cKDTree(pts.numpy()).query(pts.numpy(), k=2)[0][:, 1]
-            acc.append(d[far].mean())
-    spacing_mm = float(np.mean(spacing)) * 1000
-    return {"gap_mm": float(gap.mean()) * 1000, "gap_p90_mm": float(gap.quantile(0.9)) * 1000,
-            "spacing_mm": spacing_mm, "ratio": float(gap.mean()) * 1000 / spacing_mm,
-            "grid_spacing_mm": float(_grid_spacing(grid, data.query)) * 1000,
-            "body_spacing_mm": float(np.mean(body_spacing)) * 1000,
-            "seam_points": int(gap.shape[1]), "seam_a": xa, "seam_b": xb}
-
-
-def _grid_spacing(points: torch.Tensor, raster: UVRaster) -> torch.Tensor:
-    """Mean |x_a - x_b| over 4-neighbour valid texel pairs.  points (B, N, 3) -> scalar."""
-    pairs = _neighbour_pairs(raster)
-    return (points[:, pairs[:, 0]] - points[:, pairs[:, 1]]).norm(dim=-1).mean()
-
-
-def _neighbour_pairs(raster: UVRaster) -> torch.Tensor:
-    """Index pairs (P, 2) of horizontally and vertically adjacent valid texels, into the
-    valid texels in row-major order."""
-    R = raster.mask.shape[0]
-    idx = torch.full((R, R), -1, dtype=torch.long)
-    idx[raster.mask] = torch.arange(int(raster.mask.sum()))
-    pairs = []
-    for a, b in ((idx[:, :-1], idx[:, 1:]), (idx[:-1], idx[1:])):
-        ok = (a >= 0) & (b >= 0)
-        pairs.append(torch.stack([a[ok], b[ok]], 1))
-    return torch.cat(pairs)
-
-
-# ---------------------------------------------------------------- meshes vs implicits vs points
-
-def _timed(fn, repeats: int = 3) -> float:
-    best = math.inf
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t)
-    return best
-
-
-def representation_timings(model: POPDecoder, data: ClothingData, implicit_resolution: int = 64,
-                           repeats: int = 3) -> dict:
-    """Time to produce one posed clothed shape (seconds, best of ``repeats``, one sample):
-
-    - mesh: LBS of the rest-pose clothed mesh (every vertex skinned with its nearest body
-      vertex's weights) plus vertex normals;
-    - implicit: a field network of the POP decoder's size (an MLP on gamma(x) with the same
-      width and depth) on an R^3 grid, then marching cubes (the surface is an ellipsoid plus a
-      small network term: the cost does not depend on the weights);
-    - points: the POP pose encoder and decoder on every valid texel.
-
-    Returns {name: {"seconds", "elements"}} with elements the number of vertices / grid queries /
-    points produced.
-    """
-    body = BodyModel()
-    name = data.outfits[int(data.outfit[0])]
-    mesh = clothed_mesh(body().vertices[0], name)
-    _, near = nearest_distances(mesh.vertices, body.v_template)
-    weights = body.lbs_weights[near]
-    T = data.transforms[:1]
-
-    def mesh_fn():
-        v = lbs(mesh.vertices, weights, T)[0]
-        vertex_normals(v, mesh.faces)
-
-    hidden, layers = model.mlp.hidden[0].out_features, len(model.mlp.hidden)
-    field = MLP(3 * 5, 1, hidden, layers, activation="relu")
-    axes = torch.tensor([0.35, 0.95, 0.2])
-    center = data.root[0]
-
-    def sdf(x):
-        with torch.no_grad():
-            return ((x - center) / axes).norm(dim=-1) - 1 + 0.01 * field(positional_encoding(x, 2))[:, 0]
-
-    bounds = torch.stack([center - 1.1 * axes, center + 1.1 * axes])
-    mc = {}
-
-    def implicit_fn():
-        mc["mesh"] = mesh_from_field(sdf, bounds, implicit_resolution, level=0.0, inside="below")
-
-    def points_fn():
-        with torch.no_grad():
-            decode(model, data, [0])
-
-    return {"mesh": {"seconds": _timed(mesh_fn, repeats), "elements": len(mesh.vertices)},
-            "implicit": {"seconds": _timed(implicit_fn, repeats), "elements": implicit_resolution ** 3},
-            "points": {"seconds": _timed(points_fn, repeats), "elements": len(data.uv)}}

@@ -1,0 +1,251 @@
+"""Skinning models around a canonical occupancy: forward (SNARF) and backward (Neural-GIF) (lecture 05).
+
+- ``ForwardSkinning``: canonical weights w(x); the canonical correspondences of a posed point
+  are the roots of d(x) = sum_k w_k(x) B_k x = x', found by Broyden from SNARF's starts;
+  o(x') = max_{i valid} f(x_i*)
+- ``BackwardSkinning``: weights predicted in posed space, x = (sum_k w_k B_k)^-1 x',
+  o(x') = f(x + f_d(x, theta)); trained by ``train_backward`` on ``posed_training_data``
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+from torch import nn
+
+from ..body import BodyModel, default_body
+from ..checks import check_tensor
+from ..geometry import bounding_box, labelled_points, nearest
+from ..grids import sample_corner_grid
+from ..nn import MLP, fit, flush_denormals, positional_encoding, seeded
+from ..rootfind import broyden
+from .fields import CanonicalSpace, VoxelWeights, canonical_space
+from .ops import SNARF_BONES, backward_lbs, distinct_roots, first_copy, initial_guesses, posed_occupancy, relative_transforms
+
+__all__ = ["Correspondences", "ForwardSkinning", "BackwardSkinning", "posed_training_data", "train_backward"]
+
+
+class Correspondences(NamedTuple):
+    """Canonical candidates of posed points, one per start.
+
+    canonical (B, N, I, 3); valid (B, N, I) bool (converged);
+    residual (B, N, I) |d(x*) - x'|; steps (B, N, I) Broyden steps taken.
+    """
+    canonical: torch.Tensor
+    valid: torch.Tensor
+    residual: torch.Tensor
+    steps: torch.Tensor
+
+
+class ForwardSkinning(nn.Module):
+    """SNARF: pose-independent canonical weights w(x) and a canonical occupancy f.
+
+    Posed occupancy o(x') = max over valid roots x* of d(x*) = x' of f(x*),
+    with d(x) = sum_k w_k(x) B_k x.
+
+    Args:
+        weights: a field points (M, 3) -> (M, J): ``VoxelWeights`` (baked
+            transforms are used when ``bake=True``) or ``MLPWeights``.
+        occupancy: the canonical occupancy f, points (M, 3) -> (M,).
+        bones: indices of the starting bones (default: SNARF's nine).
+        max_steps, converged_below, diverged_above: Broyden's settings.
+    """
+
+    def __init__(self, weights: nn.Module, occupancy: nn.Module | None = None, bones=None,
+                 bake: bool = True, max_steps: int = 50, converged_below: float = 1e-5,
+                 diverged_above: float = 1.0, joint_names=None):
+        super().__init__()
+        self.weights, self.occupancy = weights, occupancy
+        if bones is None:
+            names = joint_names if joint_names is not None else default_body().joint_names
+            bones = [names.index(n) for n in SNARF_BONES]
+        self.register_buffer("bones", torch.as_tensor(bones, dtype=torch.long))
+        self.bake = bake and isinstance(weights, VoxelWeights)
+        self.max_steps, self.converged_below, self.diverged_above = max_steps, converged_below, diverged_above
+
+    def deform(self, canonical: torch.Tensor, pose_index: torch.Tensor, transforms: torch.Tensor,
+               baked: torch.Tensor | None = None):
+        """d(x) = sum_k w_k(x) B_k x for points of several poses.
+
+        canonical (M, 3); pose_index (M,) which pose each point belongs to
+        (sorted); transforms (B, J, 4, 4); baked: ``VoxelWeights.bake(transforms)``
+        permuted to (B, 12, Z, Y, X), or None.
+        Returns posed points (M, 3) and the blended 3x3 parts A (M, 3, 3).
+        """
+        B, J = transforms.shape[:2]
+        counts = torch.bincount(pose_index, minlength=B).tolist()
+        parts = canonical.split(counts)
+        if baked is not None:
+            T = torch.cat([sample_corner_grid(baked[b], self.weights.bounds, x) for b, x in enumerate(parts)])
+        else:
+            top = transforms[:, :, :3, :].reshape(B, J, 12)
+            T = torch.cat([self.weights(x) @ top[b] for b, x in enumerate(parts)])
+        T = T.reshape(-1, 3, 4)
+        A = T[:, :, :3]
+        return (A * canonical[:, None, :]).sum(-1) + T[:, :, 3], A
+
+    def correspondences(self, posed_points: torch.Tensor, transforms: torch.Tensor) -> Correspondences:
+        """All canonical candidates x_i* of posed points x' (B, N, 3), from I starts each.
+
+        Starts x_i^0 = B_i^-1 x'; J^-1 starts as the inverse of the blended
+        3x3 part at x_i^0; valid = converged (|d(x*) - x'| < 1e-5). Starts
+        that coincide (bones that moved alike, within 1e-6 m) are solved once.
+        """
+        check_tensor("transforms", transforms, ("B", "J", 4, 4))
+        B, _ = transforms.shape[:2]
+        check_tensor("posed_points", posed_points, (B, "N", 3))
+        N, I = posed_points.shape[1], len(self.bones)
+        with torch.no_grad():
+            x0 = initial_guesses(posed_points, transforms, self.bones)             # (B, N, I, 3)
+            first = first_copy(x0, 1e-6)                                          # (B, N, I)
+            first = torch.gather(first, 2, first)              # a copy of a copy points to the original
+            solve = first == torch.arange(I)
+            pose_index = torch.arange(B)[:, None, None].expand(B, N, I)[solve]
+            target = posed_points[:, :, None].expand(B, N, I, 3)[solve]
+            baked = self.weights.bake(transforms).permute(0, 4, 3, 2, 1).contiguous() if self.bake else None
+            xs = x0[solve]
+            d0, A0 = self.deform(xs, pose_index, transforms, baked)
+
+            def residual(x, index):
+                return self.deform(x, pose_index[index], transforms, baked)[0] - target[index]
+
+            J_inv0 = torch.linalg.inv_ex(A0).inverse        # a singular blend diverges instead of raising
+            r = broyden(residual, xs, J_inv0, self.max_steps, self.converged_below,
+                        self.diverged_above, g0=d0 - target)
+        # scatter the solved starts back; a copy takes the result of the start it copies
+        def spread(values, fill):
+            out = torch.full((B, N, I) + values.shape[1:], fill, dtype=values.dtype)
+            out[solve] = values
+            return torch.gather(out, 2, first.reshape(B, N, I, *[1] * (values.ndim - 1)).expand_as(out))
+
+        return Correspondences(spread(r.x, 0.0), spread(r.converged, False), spread(r.residual, 0.0),
+                               spread(r.steps, 0))
+
+    def forward(self, posed_points: torch.Tensor, transforms: torch.Tensor) -> torch.Tensor:
+        """Posed occupancy o(x') = max_{i valid} f(x_i*).  (B, N, 3), (B, J, 4, 4) -> (B, N)."""
+        if self.occupancy is None:
+            raise ValueError("occupancy: this ForwardSkinning has no canonical occupancy network")
+        c = self.correspondences(posed_points, transforms)
+        # copies of the same root need f only once (max ignores the zeros)
+        distinct = distinct_roots(c.canonical, c.valid)
+        occ = torch.zeros(c.valid.shape, dtype=posed_points.dtype)
+        with torch.no_grad(), flush_denormals():
+            occ[distinct] = self.occupancy(c.canonical[distinct])
+        return posed_occupancy(occ, distinct)
+
+
+class BackwardSkinning(nn.Module):
+    """Neural-GIF style backward skinning around a canonical occupancy f.
+
+    w = softmax(f_c(gamma(x'), theta)),  x = (sum_k w_k B_k)^-1 x',  o = f(x + f_d(x, theta)).
+
+    f_c: MLP (4 x 128) on the positional encoding gamma of the posed point
+    (4 frequencies) and the flattened pose theta (3J numbers); f_d: a small
+    MLP on (x, theta) whose last layer starts at zero. f is shared with the
+    forward model and kept fixed, so the two models differ only in how they skin.
+    """
+
+    def __init__(self, occupancy: nn.Module, num_joints: int = 24, hidden: int = 128, layers: int = 4,
+                 displacement_hidden: int = 64, n_freqs: int = 4, seed: int = 0):
+        super().__init__()
+        self.n_freqs, self.num_joints = n_freqs, num_joints
+        with seeded(seed):
+            self.weight_net = MLP(3 * (2 * n_freqs + 1) + 3 * num_joints, num_joints, hidden, layers,
+                                  "softplus")
+            self.displacement_net = MLP(3 + 3 * num_joints, 3, displacement_hidden, 2, "softplus")
+        nn.init.zeros_(self.displacement_net.out.weight)
+        self.occupancy = occupancy
+
+    @staticmethod
+    def _with_pose(features, pose):
+        B, N = features.shape[:2]
+        return torch.cat([features, pose.reshape(B, 1, -1).expand(B, N, -1)], -1)
+
+    def weight_logits(self, posed_points: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
+        """f_c(gamma(x'), theta).  (B, N, 3), (B, J, 3) -> (B, N, J) logits."""
+        check_tensor("pose", pose, ("B", self.num_joints, 3))
+        check_tensor("posed_points", posed_points, (pose.shape[0], "N", 3))
+        return self.weight_net(self._with_pose(positional_encoding(posed_points, self.n_freqs), pose))
+
+    def weights(self, posed_points: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
+        """w = softmax(f_c(gamma(x'), theta)).  (B, N, 3), (B, J, 3) -> (B, N, J)."""
+        return torch.softmax(self.weight_logits(posed_points, pose), -1)
+
+    def displacement(self, canonical_points: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
+        """Delta x = f_d(x, theta).  (B, N, 3), (B, J, 3) -> (B, N, 3)."""
+        return self.displacement_net(self._with_pose(canonical_points, pose))
+
+    def canonicalize(self, posed_points, pose, transforms):
+        """x + f_d(x, theta) with x = (sum_k w_k B_k)^-1 x'.  -> (B, N, 3)."""
+        x = backward_lbs(posed_points, self.weights(posed_points, pose), transforms)
+        return x + self.displacement(x, pose)
+
+    def forward(self, posed_points: torch.Tensor, pose: torch.Tensor, transforms: torch.Tensor):
+        """Posed occupancy o(x') = f(x + f_d(x, theta)).  (B, N, 3), (B, J, 3), (B, J, 4, 4) -> (B, N)."""
+        return self.occupancy(self.canonicalize(posed_points, pose, transforms))
+
+
+def posed_training_data(poses: torch.Tensor, n_points: int = 4000, seed: int = 0,
+                        body: BodyModel | None = None, space: CanonicalSpace | None = None):
+    """Posed supervision for backward skinning, per pose theta of (P, J, 3).
+
+    Points: half within 1-4 cm of the posed surface, half uniform in its box;
+    labels: exact inside test; target weights: the body's weights at the
+    nearest posed vertex, as Neural-GIF supervises.
+    Returns points (P, n, 3), occupancy (P, n), weights (P, n, J) and the
+    relative transforms (P, J, 4, 4).
+    """
+    body = body if body is not None else default_body()
+    space = space if space is not None else canonical_space(body)
+    out = body(pose=poses)
+    T = relative_transforms(out.transforms, space.transforms)
+    P, O, W = [], [], []
+    for i, v in enumerate(out.vertices):
+        pts, inside = labelled_points(v, body.faces, bounding_box(v, 0.1), n_points // 2, n_points - n_points // 2,
+                                      (0.01, 0.04), seed + 7 * i + 1, seed + 7 * i, near_first=True)
+        P.append(pts), O.append(inside.float()), W.append(body.lbs_weights[nearest(pts, v)[1]])
+    return torch.stack(P), torch.stack(O), torch.stack(W), T
+
+
+def train_backward(occupancy: nn.Module, poses: torch.Tensor, steps: int = 500, n_points: int = 2000,
+                   poses_per_step: int = 4, batch: int = 512, lr: float = 5e-3,
+                   displacement_loss: float = 10.0, seed: int = 0, progress: bool = True,
+                   data=None) -> BackwardSkinning:
+    """Train f_c and f_d on posed training poses (P, J, 3); f stays fixed.
+
+    L = CE(w_body, w(x', theta))                       (skinning: -sum_k w_body,k log w_k)
+        + BCE(f(x + f_d(x, theta)), 1[x' inside])      (occupancy, with x from sg[w])
+        + lambda_d |f_d(x, theta)|^2                   (small displacements)
+
+    These are Neural-GIF's skinning, occupancy and displacement terms; the
+    occupancy term reaches f_d only (sg = stop gradient), because through a
+    fixed f it would pull the weights towards shortcuts. ``data`` reuses
+    ``posed_training_data(poses, n_points, seed)``.
+    """
+    pts, occ, w_target, T = data if data is not None else posed_training_data(poses, n_points, seed)
+    check_tensor("poses", poses, (pts.shape[0], w_target.shape[-1], 3))
+    model = BackwardSkinning(occupancy, num_joints=w_target.shape[-1], seed=seed)
+    model.occupancy.requires_grad_(False)
+    g = torch.Generator().manual_seed(seed)
+    P, n, J = w_target.shape
+
+    def loss(step):
+        b = torch.randint(0, P, (poses_per_step,), generator=g)
+        i = torch.randint(0, n, (poses_per_step, batch), generator=g)
+        x = torch.gather(pts[b], 1, i[..., None].expand(-1, -1, 3))
+        o = torch.gather(occ[b], 1, i)
+        wt = torch.gather(w_target[b], 1, i[..., None].expand(-1, -1, J))
+        logits = model.weight_logits(x, poses[b])
+        skin = -(wt * torch.log_softmax(logits, -1)).sum(-1).mean()
+        xc = backward_lbs(x, torch.softmax(logits, -1).detach(), T[b])
+        dx = model.displacement(xc, poses[b])
+        occupancy_term = nn.functional.binary_cross_entropy_with_logits(model.occupancy.logits(xc + dx), o)
+        return skin + occupancy_term + displacement_loss * (dx ** 2).sum(-1).mean()
+
+    params = list(model.weight_net.parameters()) + list(model.displacement_net.parameters())
+    with flush_denormals():
+        fit(model, loss, steps, lr, seed, desc="backward skinning", progress=progress, params=params,
+            lr_decay=0.1)
+    return model.eval().requires_grad_(False)
+
+
