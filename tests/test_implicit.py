@@ -5,7 +5,7 @@ import pytest
 import torch
 import trimesh
 
-from vatutor import garments as G
+from vatutor import clothing as G
 from vatutor import geometry as geo
 from vatutor import implicit as I
 from vatutor.experiments import lecture01 as E1

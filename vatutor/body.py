@@ -31,7 +31,7 @@ from .checks import check_tensor
 
 ASSET = Path(__file__).parent / "data" / "body.npz"
 
-__all__ = ["rodrigues", "forward_kinematics", "lbs", "BodyModel", "BodyOutput",
+__all__ = ["rodrigues", "forward_kinematics", "blend_transforms", "lbs", "BodyModel", "BodyOutput",
            "BodyAsset", "load", "ASSET", "twist_collapse", "default_body"]
 
 
@@ -110,6 +110,22 @@ def forward_kinematics(rotmats: torch.Tensor, joints: torch.Tensor,
     return posed_joints, transforms
 
 
+def blend_transforms(weights: torch.Tensor, transforms: torch.Tensor) -> torch.Tensor:
+    """Per-point blended transforms sum_k w_k B_k.
+
+    Args:
+        weights: (B, N, J) skinning weights.
+        transforms: (B, J, 4, 4) bone transforms B_k.
+    Returns:
+        (B, N, 4, 4) blended transforms (the last row stays (0, 0, 0, 1) when
+        the weights sum to 1).
+    """
+    check_tensor("transforms", transforms, ("B", "J", 4, 4))
+    B, J = transforms.shape[:2]
+    check_tensor("weights", weights, (B, "N", J), dims={"B": B})
+    return (weights @ transforms.reshape(B, J, 16)).reshape(B, -1, 4, 4)
+
+
 def lbs(points: torch.Tensor, weights: torch.Tensor, transforms: torch.Tensor) -> torch.Tensor:
     """Linear blend skinning of points.
 
@@ -126,8 +142,7 @@ def lbs(points: torch.Tensor, weights: torch.Tensor, transforms: torch.Tensor) -
     B, J = transforms.shape[:2]
     check_tensor("points", points, ("B?", "N", 3), dims={"B": B})
     check_tensor("weights", weights, ("B?", points.shape[-2], J), dims={"B": B})
-    T = torch.matmul(weights, transforms.reshape(B, J, 16))           # (B, N, 16)
-    T = T.reshape(B, -1, 4, 4)
+    T = blend_transforms(weights if weights.ndim == 3 else weights.expand(B, -1, -1), transforms)
     return (T[..., :3, :3] @ points[..., None])[..., 0] + T[..., :3, 3]
 
 

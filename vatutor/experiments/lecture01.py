@@ -15,7 +15,7 @@ import math
 import torch
 
 from ..checks import check_tensor
-from ..garments import garment
+from ..clothing import garment
 from ..geometry import bounding_box, sample_surface, unsigned_distance
 from ..grids import marching_cubes, voxelize_mesh
 from ..implicit import (OccupancyNetwork, UDFNetwork, curve_distance, curve_from_udf, curve_points,

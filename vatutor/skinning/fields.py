@@ -15,7 +15,7 @@ from typing import NamedTuple
 import torch
 from torch import nn
 
-from ..body import BodyModel, default_body
+from ..body import BodyModel, blend_transforms, default_body
 from ..checks import check_tensor
 from ..geometry import labelled_points, nearest
 from ..grids import grid_points, trilinear
@@ -78,9 +78,10 @@ class VoxelWeights(nn.Module):
         transforms (B, J, 4, 4)  ->  (B, X, Y, Z, 12), the rows of [A | t] flattened.
         """
         check_tensor("transforms", transforms, ("B", self.num_joints, 4, 4))
-        B, J = transforms.shape[:2]
-        top = transforms[:, :, :3, :].reshape(B, J, 12)
-        return torch.einsum("xyzj,bjc->bxyzc", self.grid, top)
+        B = transforms.shape[0]
+        X, Y, Z, J = self.grid.shape
+        T = blend_transforms(self.grid.reshape(1, -1, J).expand(B, -1, -1), transforms)   # (B, XYZ, 4, 4)
+        return T[..., :3, :].reshape(B, X, Y, Z, 12)
 
 
 class MLPWeights(nn.Module):

@@ -13,7 +13,7 @@ from typing import NamedTuple
 import torch
 from torch import nn
 
-from ..body import BodyModel, default_body
+from ..body import BodyModel, blend_transforms, default_body
 from ..checks import check_tensor
 from ..geometry import bounding_box, labelled_points, nearest
 from ..grids import sample_corner_grid
@@ -78,8 +78,8 @@ class ForwardSkinning(nn.Module):
         if baked is not None:
             T = torch.cat([sample_corner_grid(baked[b], self.weights.bounds, x) for b, x in enumerate(parts)])
         else:
-            top = transforms[:, :, :3, :].reshape(B, J, 12)
-            T = torch.cat([self.weights(x) @ top[b] for b, x in enumerate(parts)])
+            T = torch.cat([blend_transforms(self.weights(x)[None], transforms[b:b + 1])[0, :, :3, :].reshape(-1, 12)
+                           for b, x in enumerate(parts)])
         T = T.reshape(-1, 3, 4)
         A = T[:, :, :3]
         return (A * canonical[:, None, :]).sum(-1) + T[:, :, 3], A

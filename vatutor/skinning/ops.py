@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import torch
 
-from ..body import lbs
+from ..body import blend_transforms, lbs
 from ..checks import check_tensor
 
 __all__ = ["SNARF_BONES", "relative_transforms", "blend_transforms", "backward_lbs", "forward_lbs",
@@ -36,22 +36,6 @@ def relative_transforms(posed: torch.Tensor, canonical: torch.Tensor) -> torch.T
     check_tensor("posed", posed, ("B", "J", 4, 4))
     check_tensor("canonical", canonical, ("B?", posed.shape[1], 4, 4), dims={"B": posed.shape[0]})
     return posed @ torch.linalg.inv(canonical)
-
-
-def blend_transforms(weights: torch.Tensor, transforms: torch.Tensor) -> torch.Tensor:
-    """Per-point blended transforms sum_k w_k B_k.
-
-    Args:
-        weights: (B, N, J) skinning weights.
-        transforms: (B, J, 4, 4) bone transforms B_k.
-    Returns:
-        (B, N, 4, 4) blended transforms (the last row stays (0, 0, 0, 1) when
-        the weights sum to 1).
-    """
-    check_tensor("transforms", transforms, ("B", "J", 4, 4))
-    B, J = transforms.shape[:2]
-    check_tensor("weights", weights, (B, "N", J), dims={"B": B})
-    return (weights @ transforms.reshape(B, J, 16)).reshape(B, -1, 4, 4)
 
 
 def backward_lbs(posed_points: torch.Tensor, weights: torch.Tensor,

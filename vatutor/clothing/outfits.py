@@ -1,4 +1,4 @@
-"""Clothed scans generated in code from the body (lecture 08's data).
+"""Outfits on the posed body: offset shirts that sag under gravity, and a skirt (lecture 08's data).
 
 A clothed body in pose theta is built from the posed body M(theta) in two parts:
 
@@ -35,12 +35,13 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from .body import BodyModel, load
-from .checks import check_tensor
-from .geometry import sample_surface, vertex_normals
+from ..body import load
+from ..checks import check_tensor
+from ..geometry import vertex_normals
+from .regions import REGIONS
+from .topology import smooth_vertex_values
 
-__all__ = ["Outfit", "OUTFITS", "outfit", "ClothedMesh", "garment_fields", "clothed_mesh",
-           "clothed_scan", "GarmentTemplate", "garment_template", "skin_template"]
+__all__ = ["Outfit", "OUTFITS", "outfit", "ClothedMesh", "garment_fields", "clothed_mesh", "GRAVITY"]
 
 GRAVITY = (0.0, -1.0, 0.0)
 
@@ -82,24 +83,8 @@ def outfit(name: str) -> Outfit:
     return OUTFITS[name]
 
 
-def _smooth(values: np.ndarray, faces: np.ndarray, iterations: int) -> np.ndarray:
-    """Average each vertex value with its mesh neighbours, ``iterations`` times.  (V,) -> (V,)."""
-    import scipy.sparse as sp
-    V = len(values)
-    i = np.concatenate([faces[:, 0], faces[:, 1], faces[:, 2], faces[:, 1], faces[:, 2], faces[:, 0]])
-    j = np.concatenate([faces[:, 1], faces[:, 2], faces[:, 0], faces[:, 0], faces[:, 1], faces[:, 2]])
-    A = sp.coo_matrix((np.ones(len(i)), (i, j)), shape=(V, V)).tocsr()
-    A.data[:] = 1.0
-    A = A + sp.identity(V, format="csr")
-    A = sp.diags(1.0 / np.asarray(A.sum(1)).ravel()) @ A
-    out = values.astype(np.float64)
-    for _ in range(iterations):
-        out = A @ out
-    return out
-
-
 @functools.lru_cache(maxsize=8)
-def garment_fields(fit: Outfit) -> tuple[torch.Tensor, torch.Tensor]:
+def garment_fields(clothes: Outfit) -> tuple[torch.Tensor, torch.Tensor]:
     """Per-vertex offset d_v and sag s_v of the outfit's shirt on the rest body.
 
     Coverage: the torso (not head, neck, legs or arms) above the hem, and the upper arm up to
@@ -111,23 +96,23 @@ def garment_fields(fit: Outfit) -> tuple[torch.Tensor, torch.Tensor]:
     a = load()
     v, labels, names = a.vertices, a.part_labels, a.joint_names
     j = {n: i for i, n in enumerate(names)}
-    torso_parts = [j[n] for n in ("pelvis", "spine1", "spine2", "spine3", "left_collar", "right_collar")]
+    torso_parts = [j[n] for n in REGIONS["torso"]]
     neck_y = a.joints[j["neck"]][1] - 0.03
-    torso = np.isin(labels, torso_parts) & (v[:, 1] > fit.hem_height) & (v[:, 1] < neck_y)
-    loose = np.clip((neck_y - v[:, 1]) / (neck_y - fit.hem_height), 0, 1) ** 2 * torso
+    torso = np.isin(labels, torso_parts) & (v[:, 1] > clothes.hem_height) & (v[:, 1] < neck_y)
+    loose = np.clip((neck_y - v[:, 1]) / (neck_y - clothes.hem_height), 0, 1) ** 2 * torso
     covered = torso.astype(np.float64)
     for side in ("left", "right"):
         sh, el = a.joints[j[f"{side}_shoulder"]], a.joints[j[f"{side}_elbow"]]
         axis = el - sh
         t = (v - sh) @ axis / (axis @ axis)
-        arm = (labels == j[f"{side}_shoulder"]) & (t < fit.sleeve)
+        arm = (labels == j[f"{side}_shoulder"]) & (t < clothes.sleeve)
         covered = np.maximum(covered, arm)
-        if fit.sleeve > 0:
-            loose = np.maximum(loose, arm * np.clip(t / fit.sleeve, 0, 1) ** 2)
-    c = np.clip(_smooth(covered, a.faces, 3), 0, 1)
-    looseness = _smooth(loose, a.faces, 3)
-    d = c * (fit.shirt_offset + fit.shirt_flare * looseness)
-    s = c * fit.shirt_sag * looseness
+        if clothes.sleeve > 0:
+            loose = np.maximum(loose, arm * np.clip(t / clothes.sleeve, 0, 1) ** 2)
+    c = np.clip(smooth_vertex_values(covered, a.faces, 3), 0, 1)
+    looseness = smooth_vertex_values(loose, a.faces, 3)
+    d = c * (clothes.shirt_offset + clothes.shirt_flare * looseness)
+    s = c * clothes.shirt_sag * looseness
     return torch.as_tensor(d, dtype=torch.float32), torch.as_tensor(s, dtype=torch.float32)
 
 
@@ -141,14 +126,11 @@ class ClothedMesh(NamedTuple):
 
 # ---------------------------------------------------------------- the skirt
 
-_LEG_PARTS = ("pelvis", "left_hip", "right_hip", "left_knee", "right_knee", "spine1")
-
-
 @functools.lru_cache(maxsize=1)
 def _skirt_rest_data():
     a = load()
     j = {n: i for i, n in enumerate(a.joint_names)}
-    legs = np.isin(a.part_labels, [j[n] for n in _LEG_PARTS])
+    legs = np.isin(a.part_labels, [j[n] for n in REGIONS["legs"]])
     waist_y = a.joints[j["pelvis"]][1] + 0.07
     ring = legs & (np.abs(a.vertices[:, 1] - waist_y) < 0.012)
     return torch.as_tensor(np.nonzero(legs)[0]), torch.as_tensor(np.nonzero(ring)[0])
@@ -164,7 +146,7 @@ def _soft_support(points: torch.Tensor, center: torch.Tensor, directions: torch.
     return temperature * torch.logsumexp(proj / temperature, 0)
 
 
-def _skirt(vertices: torch.Tensor, fit: Outfit, rings: int = 40, angles: int = 96):
+def _skirt(vertices: torch.Tensor, clothes: Outfit, rings: int = 40, angles: int = 96):
     """Skirt grid (rings x angles) hanging from the posed waist, and the body faces it hides.
 
     vertices (V, 3) posed body. Returns skirt vertices (rings * angles, 3), skirt faces
@@ -178,13 +160,13 @@ def _skirt(vertices: torch.Tensor, fit: Outfit, rings: int = 40, angles: int = 9
     e = torch.stack([torch.sin(phi), torch.cos(phi)], -1)            # (M, 2): (x, z); phi=0 faces +Z
     r_waist = _soft_support(ring[:, [0, 2]], c_waist[[0, 2]], e, 0.01)
     t = torch.linspace(0, 1, rings, dtype=vertices.dtype)
-    ys = c_waist[1] - t * fit.skirt_length
+    ys = c_waist[1] - t * clothes.skirt_length
     radius = []
     for k in range(rings):
         near = (legs[:, 1] - ys[k]).abs() < 0.02
-        r = r_waist * (1 + fit.skirt_flare * t[k])
+        r = r_waist * (1 + clothes.skirt_flare * t[k])
         if bool(near.any()) and k > 0:
-            h = _soft_support(legs[near][:, [0, 2]], c_waist[[0, 2]], e, 0.01) + fit.skirt_offset
+            h = _soft_support(legs[near][:, [0, 2]], c_waist[[0, 2]], e, 0.01) + clothes.skirt_offset
             r = torch.maximum(r, h)
         radius.append(r)
     radius = torch.stack(radius)                                     # (K, M)
@@ -202,7 +184,7 @@ def _skirt(vertices: torch.Tensor, fit: Outfit, rings: int = 40, angles: int = 9
     faces = torch.cat([torch.stack([a, c, b], -1), torch.stack([b, c, d], -1)]).reshape(-1, 3)
 
     def hidden(q: torch.Tensor) -> torch.Tensor:
-        tq = (c_waist[1] - q[:, 1]) / fit.skirt_length
+        tq = (c_waist[1] - q[:, 1]) / clothes.skirt_length
         inside_height = (tq > 0) & (tq < 1)
         rel = q[:, [0, 2]] - c_waist[[0, 2]]
         ang = torch.atan2(rel[:, 0], rel[:, 1]) % (2 * torch.pi)
@@ -215,7 +197,7 @@ def _skirt(vertices: torch.Tensor, fit: Outfit, rings: int = 40, angles: int = 9
 
 # ---------------------------------------------------------------- clothed surfaces
 
-def clothed_mesh(vertices: torch.Tensor, fit: Outfit | str) -> ClothedMesh:
+def clothed_mesh(vertices: torch.Tensor, clothes: Outfit | str) -> ClothedMesh:
     """The clothed surface of one posed body.
 
     y_v = v + d_v n_v + s_v g on the body (d, s from ``garment_fields``), then, if the outfit has
@@ -223,18 +205,18 @@ def clothed_mesh(vertices: torch.Tensor, fit: Outfit | str) -> ClothedMesh:
 
     vertices (V, 3) posed body vertices -> ClothedMesh (vertices, faces, is_skirt).
     """
-    fit = outfit(fit) if isinstance(fit, str) else fit
+    clothes = outfit(clothes) if isinstance(clothes, str) else clothes
     a = load()
     check_tensor("vertices", vertices, (len(a.vertices), 3))
     faces = torch.as_tensor(a.faces)
-    d, s = garment_fields(fit)
+    d, s = garment_fields(clothes)
     d, s = d.to(vertices.dtype), s.to(vertices.dtype)
     n = vertex_normals(vertices, faces)
     g = torch.tensor(GRAVITY, dtype=vertices.dtype)
     dressed = vertices + d[:, None] * n + s[:, None] * g
-    if fit.skirt_length <= 0:
+    if clothes.skirt_length <= 0:
         return ClothedMesh(dressed, faces, torch.zeros(len(faces), dtype=torch.bool))
-    sv, sf, hidden = _skirt(vertices, fit)
+    sv, sf, hidden = _skirt(vertices, clothes)
     keep = ~hidden(vertices[faces].mean(1))
     body_faces = faces[keep]
     all_v = torch.cat([dressed, sv])
@@ -242,64 +224,3 @@ def clothed_mesh(vertices: torch.Tensor, fit: Outfit | str) -> ClothedMesh:
     is_skirt = torch.cat([torch.zeros(len(body_faces), dtype=torch.bool),
                           torch.ones(len(sf), dtype=torch.bool)])
     return ClothedMesh(all_v, all_f, is_skirt)
-
-
-def clothed_scan(body: BodyModel, pose: torch.Tensor, fit: Outfit | str, n: int = 20000,
-                 seed: int = 0, betas: torch.Tensor | None = None):
-    """Simulated scans: n points sampled uniformly by area on each pose's clothed surface.
-
-    pose (B, J, 3) axis-angle; betas (B, K) or None. Returns points (B, n, 3) and unit
-    outward normals (B, n, 3) (the normal of the face each point lies on). Deterministic for a
-    seed (pose b uses seed + b).
-    """
-    check_tensor("pose", pose, ("B", body.num_joints, 3))
-    out = body(betas, pose)
-    pts, nrm = [], []
-    for b in range(len(pose)):
-        m = clothed_mesh(out.vertices[b], fit)
-        p, nb, *_ = sample_surface(m.vertices, m.faces, n, seed + b)
-        pts.append(p)
-        nrm.append(nb)
-    return torch.stack(pts), torch.stack(nrm)
-
-
-class GarmentTemplate(NamedTuple):
-    """A clothed surface in the rest pose as points with normals, each with the skinning weights
-    of its nearest body vertex: points (N, 3), normals (N, 3), weights (N, J)."""
-    points: torch.Tensor
-    normals: torch.Tensor
-    weights: torch.Tensor
-
-
-def garment_template(body: BodyModel, fit: Outfit | str, n: int = 20000, seed: int = 0,
-                     pose: torch.Tensor | None = None) -> GarmentTemplate:
-    """The garment template for plain LBS: the clothed scan in the rest pose (or ``pose``
-    (1, J, 3)), with w(x) = w_nearest body vertex(x).  -> GarmentTemplate (points, normals, weights)."""
-    from .metrics import nearest_distances
-    pose = torch.zeros(1, body.num_joints, 3) if pose is None else pose
-    check_tensor("pose", pose, (1, body.num_joints, 3))
-    pts, nrm = clothed_scan(body, pose, fit, n, seed)
-    rest = body(pose=pose).vertices[0]
-    _, idx = nearest_distances(pts[0], rest)
-    return GarmentTemplate(pts[0], nrm[0], body.lbs_weights[idx])
-
-
-def skin_template(template: GarmentTemplate, transforms: torch.Tensor,
-                  rest_transforms: torch.Tensor | None = None):
-    """Pose a garment template with linear blend skinning.
-
-    x' = (sum_k w_k B_k) (sum_k w_k B0_k)^{-1} x,  n' = normalize(R n)  with R the 3x3 part.
-    transforms (B, J, 4, 4) bone transforms of the target poses; rest_transforms (1, J, 4, 4)
-    those of the template's pose (None: the rest pose, B0 = I).
-    Returns points (B, N, 3) and normals (B, N, 3).
-    """
-    check_tensor("transforms", transforms, ("B", "J", 4, 4))
-    B = transforms.shape[0]
-    T = torch.matmul(template.weights, transforms.reshape(B, -1, 16)).reshape(B, -1, 4, 4)
-    if rest_transforms is not None:
-        check_tensor("rest_transforms", rest_transforms, (1, transforms.shape[1], 4, 4))
-        T0 = torch.matmul(template.weights, rest_transforms.reshape(1, -1, 16)).reshape(1, -1, 4, 4)
-        T = T @ torch.linalg.inv(T0)
-    pts = (T[..., :3, :3] @ template.points[..., None])[..., 0] + T[..., :3, 3]
-    nrm = torch.nn.functional.normalize((T[..., :3, :3] @ template.normals[..., None])[..., 0], dim=-1)
-    return pts, nrm
