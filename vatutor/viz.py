@@ -227,11 +227,16 @@ def side_by_side(meshes: list, titles: list | None = None, *, show: bool = True,
     return _finish(p, show, "none")
 
 
-def look_at(plotter, target, distance: float = 0.8):
-    """Point the camera at target (3,) from ``distance`` metres in front (+Z), Y up."""
+def look_at(plotter, target, distance: float = 0.8, direction=(0.0, 0.0, 1.0)):
+    """Point the camera at target (3,) from ``distance`` metres along ``direction`` (default in
+    front, +Z), Y up: position = target + distance * direction / |direction|."""
     t = [float(x) for x in _np(target).reshape(3)]
+    d = [float(x) for x in _np(direction).reshape(3)]
+    n = sum(x * x for x in d) ** 0.5
+    if not n > 0:
+        raise ValueError(f"direction: expected a non-zero 3-vector, got {d}")
     plotter.camera.focal_point = t
-    plotter.camera.position = (t[0], t[1], t[2] + distance)
+    plotter.camera.position = tuple(a + distance * b / n for a, b in zip(t, d))
     plotter.camera.up = (0, 1, 0)
     return plotter
 
