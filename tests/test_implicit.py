@@ -90,7 +90,7 @@ def test_projection_step_lands_on_sphere_with_exact_udf():
     g = torch.Generator().manual_seed(2)
     p = torch.randn(200, 3, generator=g, dtype=torch.float64)
     p = p / p.norm(dim=-1, keepdim=True) * (0.1 + torch.rand(200, 1, generator=g, dtype=torch.float64))
-    u, grad = I._udf_and_grad(sphere_udf(), p)
+    u, grad = I.udf_and_gradient(sphere_udf(), p)
     q = I.projection_step(p, u, 5 * grad)                     # the step normalises the gradient
     assert torch.allclose(q.norm(dim=-1), torch.full((200,), 0.4, dtype=torch.float64), atol=1e-12)
     same = I.projection_step(p, u, torch.zeros_like(p))

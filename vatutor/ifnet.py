@@ -36,8 +36,8 @@ from tqdm.auto import tqdm
 
 from .body import default_body
 from .checks import check_tensor
-from .geometry import evaluate_field, inside_mesh, mesh_from_field, sample_near_surface, sample_surface, sample_uniform
-from .grids import cell_centers, sample_grid, trilinear_sample
+from .geometry import evaluate_field, inside_mesh, labelled_points, mesh_from_field, sample_surface
+from .grids import cell_centers, sample_grid, trilinear_sample, voxelize_mesh
 from .grids import voxelize_points as voxelize  # the name lecture 02 uses (points -> grid)
 from .metrics import mesh_metrics, occupancy_iou
 from .nn import MLP, fit
@@ -166,10 +166,9 @@ def observe(vertices: torch.Tensor, faces: torch.Tensor, kind: str, bounds: torc
     check_tensor("bounds", bounds, (2, 3))
     g = torch.Generator().manual_seed(seed)
     if kind == "voxels":
-        centres = cell_centers(bounds, resolution)
-        occ = inside_mesh(centres, vertices, faces)
-        grid = occ.reshape(resolution, resolution, resolution).to(vertices.dtype)
-        return (grid, centres[occ]) if return_points else grid
+        occ = voxelize_mesh(vertices, faces, resolution, bounds)
+        grid = occ.to(vertices.dtype)
+        return (grid, cell_centers(bounds, resolution)[occ.reshape(-1)]) if return_points else grid
     if kind == "sparse":
         pts, *_ = sample_surface(vertices, faces, n_sparse, g)
     else:
@@ -228,10 +227,10 @@ def make_shapes(split: str = "train", n: int = 24, resolution: int = 32, n_queri
     points, occupancy = [], []
     for s in tqdm(range(n), desc=f"bodies ({split})", disable=not progress, leave=False):
         v = vertices[s]
-        near = sample_near_surface(v, body.faces, n_queries - n_uniform, sigmas, seed * 7919 + 2 * s)
-        p = torch.cat([sample_uniform(n_uniform, bounds[s], seed * 7919 + 2 * s + 1), near])
+        p, inside = labelled_points(v, body.faces, bounds[s], n_uniform, n_queries - n_uniform, sigmas,
+                                    seed * 7919 + 2 * s + 1, seed * 7919 + 2 * s)
         points.append(p)
-        occupancy.append(inside_mesh(p, v, body.faces).float())
+        occupancy.append(inside.float())
         for k_i, kind in enumerate(kinds):
             inputs[kind].append(observe(v, body.faces, kind, bounds[s], resolution,
                                         seed=seed * 7919 + 97 * s + k_i))

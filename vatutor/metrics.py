@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from .checks import check_tensor
+from .geometry import bounding_box, evaluate_field, labelled_points, nearest, sample_surface, unsigned_distance
 
 __all__ = ["iou", "nearest_distances", "chamfer", "fscore", "normal_consistency",
            "point_to_surface", "mesh_metrics", "occupancy_iou"]
@@ -56,9 +57,7 @@ def nearest_distances(source: torch.Tensor, target: torch.Tensor):
 
     source (N, 3), target (M, 3) -> distances (N,) float64, indices (N,).
     """
-    from scipy.spatial import cKDTree
-    d, i = cKDTree(_np(target, "target")).query(_np(source, "source"), k=1)
-    return torch.from_numpy(d), torch.from_numpy(i)
+    return nearest(_np(source, "source"), _np(target, "target"))
 
 
 def chamfer(pred: torch.Tensor, gt: torch.Tensor) -> dict:
@@ -97,7 +96,6 @@ def normal_consistency(pred: torch.Tensor, pred_normals: torch.Tensor, gt: torch
 
 def point_to_surface(points: torch.Tensor, vertices: torch.Tensor, faces: torch.Tensor) -> float:
     """mean_p min_{q in mesh} |p - q|, exact to the triangles.  points (N, 3)."""
-    from .geometry import unsigned_distance
     return float(unsigned_distance(points, vertices, faces).double().mean())
 
 
@@ -105,7 +103,6 @@ def mesh_metrics(pred_vertices, pred_faces, gt_vertices, gt_faces, n: int = 100_
                  tau: float = 0.01, seed: int = 0) -> dict:
     """Chamfer-L1/L2, accuracy, completeness, F-score(tau) and normal consistency of two meshes,
     each sampled with n surface points (seeded)."""
-    from .geometry import sample_surface
     if len(pred_faces) == 0:
         return {"accuracy": float("inf"), "completeness": float("inf"), "chamfer_l1": float("inf"),
                 "chamfer_l2": float("inf"), "precision": 0.0, "recall": 0.0, "fscore": 0.0,
@@ -126,13 +123,10 @@ def occupancy_iou(occupancy, vertices, faces, n: int = 100_000, sigma: float = 0
     occupancy: batched function (M, 3) -> (M,) probabilities or booleans.
     Returns {"iou_uniform": ..., "iou_near": ...}.
     """
-    from .geometry import bounding_box, evaluate_field, inside_mesh, sample_near_surface, sample_uniform
     box = bounding_box(vertices, padding)
-    uniform = sample_uniform(n, box, seed)
-    near = sample_near_surface(vertices, faces, n, (sigma,), seed + 1)
+    points, inside = labelled_points(vertices, faces, box, n, n, (sigma,), seed, seed + 1)
     out = {}
-    for name, pts in (("iou_uniform", uniform), ("iou_near", near)):
-        truth = inside_mesh(pts, vertices, faces)
+    for name, pts, truth in (("iou_uniform", points[:n], inside[:n]), ("iou_near", points[n:], inside[n:])):
         pred = evaluate_field(lambda x: occupancy(x).float(), pts) >= 0.5
         out[name] = float(iou(pred, truth))
     return out
