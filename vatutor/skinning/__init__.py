@@ -41,7 +41,7 @@ from __future__ import annotations
 from ..grids import trilinear
 from .fields import (CanonicalOccupancy, CanonicalSpace, MLPWeights, VoxelWeights, bake_body_weights,
                      canonical_space, contact_pose, default_weights, train_canonical_occupancy)
-from .learning import (bone_samples, differentiable_occupancy, joint_targets, soft_max_occupancy,
+from .learning import (ForwardTraining, bone_samples, differentiable_occupancy, joint_targets, soft_max_occupancy,
                        train_forward_skinning)
 from .models import BackwardSkinning, Correspondences, ForwardSkinning, posed_training_data, train_backward
 from .ops import (SNARF_BONES, backward_lbs, blend_transforms, distinct_roots, forward_lbs, initial_guesses,
@@ -54,4 +54,5 @@ __all__ = [
     "ForwardSkinning", "Correspondences", "BackwardSkinning", "train_backward", "posed_training_data",
     "CanonicalSpace", "canonical_space", "default_weights", "contact_pose",
     "joint_targets", "bone_samples", "soft_max_occupancy", "differentiable_occupancy", "train_forward_skinning",
+    "ForwardTraining",
 ]

@@ -8,6 +8,7 @@
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import torch
@@ -22,7 +23,7 @@ from .ops import distinct_roots
 from .models import ForwardSkinning, posed_training_data
 
 __all__ = ["joint_targets", "bone_samples", "soft_max_occupancy", "differentiable_occupancy",
-           "train_forward_skinning"]
+           "ForwardTraining", "train_forward_skinning"]
 
 
 def joint_targets(joints: torch.Tensor, parents: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -109,11 +110,33 @@ def differentiable_occupancy(model: ForwardSkinning, posed_points: torch.Tensor,
     return soft_max_occupancy(occ, keep, sharpness)
 
 
-def train_forward_skinning(poses: torch.Tensor, steps: int = 300, learn_weights: bool = True,
-                           joint_loss: float = 10.0, bone_loss: float = 1.0, prior_fraction: float = 0.25,
-                           n_points: int = 2000, poses_per_step: int = 2, batch: int = 256, lr: float = 5e-3,
-                           weight_net: dict | None = None, search_steps: int = 20, seed: int = 0,
-                           progress: bool = True, desc: str = "forward skinning", data=None, space: CanonicalSpace | None = None) -> ForwardSkinning:
+@dataclasses.dataclass(frozen=True)
+class ForwardTraining:
+    """Settings of ``train_forward_skinning`` (SNARF in miniature), with the course's defaults.
+
+    steps, lr: Adam's steps and learning rate (decayed 10x over the run);
+    learn_weights: False keeps the body's true (voxel-baked) weights, the reference;
+    joint_loss, bone_loss: lambda_j, lambda_b (0 disables a term: the ablation), active during the
+    first ``prior_fraction`` of the steps; n_points: posed samples per pose; poses_per_step,
+    batch: poses and points per step; weight_net: arguments of ``MLPWeights`` (default 3 x 64);
+    search_steps: Broyden's step limit while training.
+    """
+    steps: int = 300
+    learn_weights: bool = True
+    joint_loss: float = 10.0
+    bone_loss: float = 1.0
+    prior_fraction: float = 0.25
+    n_points: int = 2000
+    poses_per_step: int = 2
+    batch: int = 256
+    lr: float = 5e-3
+    weight_net: dict | None = None
+    search_steps: int = 20
+
+
+def train_forward_skinning(poses: torch.Tensor, settings: ForwardTraining | None = None, *, seed: int = 0,
+                           progress: bool = True, desc: str = "forward skinning", data=None,
+                           space: CanonicalSpace | None = None, **overrides) -> ForwardSkinning:
     """SNARF in miniature: learn w(x) and f(x) from posed occupancy samples only.
 
         L = BCE(o(x'), 1[x' inside])                             (o from differentiable_occupancy)
@@ -127,28 +150,35 @@ def train_forward_skinning(poses: torch.Tensor, steps: int = 300, learn_weights:
 
     Args:
         poses: (P, J, 3) training poses.
-        learn_weights: False keeps the body's true weights (voxel-baked, the
-            reference model); only f is learned then, from the same data.
-        joint_loss, bone_loss: lambda_j, lambda_b (0 disables a term: the ablation).
-        weight_net: arguments of ``MLPWeights`` (default 3 x 64).
-        search_steps: Broyden's step limit while training (Fast-SNARF trains with 10
+        settings: a ``ForwardTraining``; keyword ``overrides`` replace its fields
+            (``steps=100, learn_weights=False``, ...). learn_weights False keeps the
+            body's true weights; only f is learned then, from the same data.
+            search_steps is Broyden's limit while training (Fast-SNARF trains with 10
             steps; the few starts still running after 20 cost time and rarely converge);
             the returned model searches with SNARF's 50.
+        data: ``posed_training_data(poses, n_points, seed)`` to reuse; space: the canonical space.
     Returns:
         ForwardSkinning with the learned weights and canonical occupancy (eval mode).
     """
+    unknown = set(overrides) - {f.name for f in dataclasses.fields(ForwardTraining)}
+    if unknown:
+        raise ValueError(f"unknown settings {sorted(unknown)}; ForwardTraining has "
+                         f"{[f.name for f in dataclasses.fields(ForwardTraining)]}")
+    cfg = dataclasses.replace(settings if settings is not None else ForwardTraining(), **overrides)
+    steps, learn_weights, joint_loss, bone_loss = cfg.steps, cfg.learn_weights, cfg.joint_loss, cfg.bone_loss
+    n_points, poses_per_step, batch = cfg.n_points, cfg.poses_per_step, cfg.batch
     space = space if space is not None else canonical_space()
     pts, occ, _, T = data if data is not None else posed_training_data(poses, n_points, seed, space=space)
     check_tensor("poses", poses, (pts.shape[0], space.weights.shape[1], 3))
     J = space.weights.shape[1]
-    weights = (MLPWeights(J, seed=seed, **(weight_net or {"hidden": 64, "layers": 3})) if learn_weights
+    weights = (MLPWeights(J, seed=seed, **(cfg.weight_net or {"hidden": 64, "layers": 3})) if learn_weights
                else default_weights(space))
     model = ForwardSkinning(weights, CanonicalOccupancy(space.bounds, seed=seed),
-                            bake=not learn_weights, max_steps=search_steps, joint_names=default_body().joint_names)
+                            bake=not learn_weights, max_steps=cfg.search_steps, joint_names=default_body().joint_names)
     joint_pts, joint_w = joint_targets(space.joints, space.parents)
     g = torch.Generator().manual_seed(seed)
     P, n = occ.shape
-    prior_steps = int(prior_fraction * steps)
+    prior_steps = int(cfg.prior_fraction * steps)
 
     def loss(step):
         b = torch.randint(0, P, (poses_per_step,), generator=g)
@@ -167,7 +197,7 @@ def train_forward_skinning(poses: torch.Tensor, steps: int = 300, learn_weights:
 
     params = list(model.occupancy.parameters()) + (list(weights.parameters()) if learn_weights else [])
     with flush_denormals():
-        fit(model, loss, steps, lr, seed, desc=desc, progress=progress, params=params, lr_decay=0.1)
+        fit(model, loss, steps, cfg.lr, seed, desc=desc, progress=progress, params=params, lr_decay=0.1)
     model.max_steps = 50
     return model.eval().requires_grad_(False)
 
