@@ -66,7 +66,7 @@ def nearest_neighbors(source: torch.Tensor, target: torch.Tensor, method: str = 
     """Nearest target of every source point and nearest source of every target point, without
     autograd (the losses gather the pairs and differentiate through them).
 
-    method "kdtree": scipy's cKDTree per sample (fast on a CPU); "brute": exact squared
+    method "kdtree": ``geometry.nearest`` per sample (a k-d tree, fast on a CPU); "brute": exact squared
     distances |s|^2 - 2 s.t + |t|^2 in torch, ``chunk`` source points at a time (memory
     chunk x M), both directions from the same distance blocks.
     source (B, N, 3); target (B, M, 3).  Returns (B, N) long argmin_j |s_i - t_j| and
