@@ -35,6 +35,7 @@ from torch import nn
 from tqdm.auto import tqdm
 
 from .body import default_body
+from .body import default_body as _body  # old private helper, for code written against it
 from .checks import check_tensor
 from .geometry import evaluate_field, inside_mesh, labelled_points, mesh_from_field, sample_surface
 from .grids import cell_centers, sample_grid, trilinear_sample, voxelize_mesh

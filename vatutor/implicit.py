@@ -458,3 +458,4 @@ fit_occupancy = train_occupancy_network
 fit_udf = train_udf
 fit_curve_udf = train_curve_udf
 fit_regression = train_regression
+_BoxField = BoxField  # old private name (same positional arguments), for code written against it

@@ -38,6 +38,7 @@ and ``lecture06``.
 """
 from __future__ import annotations
 
+from ..body import default_body as _body  # old private helper, for code written against it
 from ..grids import trilinear
 from .fields import (CanonicalOccupancy, CanonicalSpace, MLPWeights, VoxelWeights, bake_body_weights,
                      canonical_space, contact_pose, default_weights, train_canonical_occupancy)
