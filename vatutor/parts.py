@@ -20,32 +20,31 @@ rest centroid c_b and scaled by 1 / ``PART_SCALE``.
 Functional core: ``to_bone_frames``, ``root_in_bone_frames``,
 ``max_composition``, ``softmax_blend``, ``part_boxes``, ``inside_boxes``,
 ``neighbours``. Models: ``Unstructured``, ``PiecewiseRigid``,
-``PiecewiseDeformable``, ``BoxedParts`` (``make_model(kind)``). Data and
-measurements: ``occupancy_dataset``, ``train_occupancy``, ``evaluation_set``,
-``predict``, ``iou_table``, ``joint_band_table``, ``composition_table``,
-``part_label_accuracy``, ``articulated_experiment`` (the seeded claims).
+``PiecewiseDeformable``, ``BoxedParts`` (``make_model(kind)``). Data,
+training and evaluation (``occupancy_dataset``, ``train_occupancy``,
+``evaluation_set``, ``predict``, ``part_label_accuracy``) live in
+``vatutor.part_data`` and are re-exported here; the seeded claims
+(``articulated_experiment`` and its tables) in ``vatutor.experiments.lecture04``.
 """
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
 
 import torch
 from torch import nn
 
-from .body import BodyModel, lbs, load
+from .body import BodyModel, default_body, lbs
 from .checks import check_tensor
-from .geometry import bounding_box, inside_mesh, sample_near_surface, sample_uniform
-from .metrics import iou
-from .nn import MLP, fit
+from .nn import MLP, seeded
+from .part_data import (EvaluationSet, OccupancyData, evaluation_set, occupancy_dataset, part_label_accuracy,
+                        predict, train_occupancy)
 
 __all__ = ["to_bone_frames", "root_in_bone_frames", "max_composition", "softmax_blend",
            "part_boxes", "inside_boxes", "neighbours", "PartNetworks", "Unstructured",
            "PiecewiseRigid", "PiecewiseDeformable", "BoxedParts", "make_model", "KINDS",
            "OccupancyData", "occupancy_dataset", "train_occupancy", "EvaluationSet",
-           "evaluation_set", "iou_table", "joint_band_table", "composition_table",
-           "part_label_accuracy", "articulated_experiment", "Experiment", "predict", "LIMB_JOINTS",
-           "PART_SCALE", "BOX_SCALE", "BOX_PADDING", "format_table"]
+           "evaluation_set", "part_label_accuracy", "predict", "LIMB_JOINTS",
+           "PART_SCALE", "BOX_SCALE", "BOX_PADDING"]
 
 PART_SCALE = 0.25          # metres; local coordinates are divided by it
 BOX_PADDING = 1.125        # COAP pads each part box by this factor about its centre
@@ -232,7 +231,7 @@ class _BodyParts(nn.Module):
 
     def __init__(self, body: BodyModel | None = None):
         super().__init__()
-        body = body if body is not None else BodyModel()
+        body = body if body is not None else default_body()
         a = body.asset
         labels = torch.as_tensor(a.part_labels)
         rest = body.v_template
@@ -383,7 +382,7 @@ class BoxedParts(PiecewiseDeformable):
     def __init__(self, body: BodyModel | None = None, hidden: int = 40, layers: int = 2,
                  composition: str = "softmax", sharpness: float = 5.0, code: int = 4,
                  markers: int = 6, seed: int = 0):
-        body = body if body is not None else BodyModel()
+        body = body if body is not None else default_body()
         super().__init__(body, hidden, layers, composition, sharpness, code)
         labels = torch.as_tensor(body.asset.part_labels)
         J = self.num_parts
@@ -447,287 +446,5 @@ def make_model(kind: str, body: BodyModel | None = None, seed: int = 0, **kwargs
     """A freshly initialised model of one kind: "U", "R", "D" or "C" (seeded)."""
     if kind not in KINDS:
         raise ValueError(f"kind: expected one of {', '.join(KINDS)}, got {kind!r}")
-    torch.manual_seed(seed)
-    return KINDS[kind](body, **kwargs)
-
-
-# ---------------------------------------------------------------- data
-
-class OccupancyData(NamedTuple):
-    """Posed bodies with labelled points.
-
-    points (P, N, 3), occupancy (P, N) float 0/1, part (P, N) int64 part of the
-    nearest surface vertex (its skinning argmax), transforms (P, J, 4, 4),
-    vertices (P, V, 3) posed surfaces, pose (P, J, 3).
-    """
-    points: torch.Tensor
-    occupancy: torch.Tensor
-    part: torch.Tensor
-    transforms: torch.Tensor
-    vertices: torch.Tensor
-    pose: torch.Tensor
-
-
-def _posed(body, pose):
-    check_tensor("pose", pose, ("P", body.num_joints, 3))
-    with torch.no_grad():
-        return body(pose=pose)
-
-
-def occupancy_dataset(pose: torch.Tensor, n_uniform: int = 4000, n_near: int = 8000,
-                      sigmas=(0.01, 0.04), padding: float = 0.05, seed: int = 0,
-                      body: BodyModel | None = None) -> OccupancyData:
-    """Training points for each pose: uniform in the posed body's padded box and near its
-    surface (Gaussian offsets of scale sigma), labelled by ``inside_mesh``.
-
-    pose (P, J, 3)  ->  OccupancyData with N = n_uniform + n_near points per pose.
-    """
-    from scipy.spatial import cKDTree
-    body = body if body is not None else BodyModel()
-    labels = torch.as_tensor(body.asset.part_labels)
-    out = _posed(body, pose)
-    pts, occ, part = [], [], []
-    for i, v in enumerate(out.vertices):
-        box = bounding_box(v, padding)
-        p = torch.cat([sample_uniform(n_uniform, box, seed + 2 * i),
-                       sample_near_surface(v, body.faces, n_near, sigmas, seed + 2 * i + 1)])
-        pts.append(p)
-        occ.append(inside_mesh(p, v, body.faces).float())
-        part.append(labels[torch.as_tensor(cKDTree(v.numpy()).query(p.numpy())[1])])
-    return OccupancyData(torch.stack(pts), torch.stack(occ), torch.stack(part), out.transforms,
-                         out.vertices, pose)
-
-
-def train_occupancy(model: nn.Module, data: OccupancyData, steps: int = 300, poses_per_step: int = 4,
-                    points_per_pose: int = 512, lr: float = 1e-2, aux_weight: float = 0.1,
-                    aux_vertices: int = 128, seed: int = 0, desc: str | None = None,
-                    progress: bool = True, dense_parts: float = 0.0) -> list:
-    """Fit a model by binary cross-entropy on the labelled points, plus NASA's part loss.
-
-    L = BCE(O(p | theta), o*) + lambda [ mean_{v, b} (o_b(v) - [b = l_v])^2
-                                          + mu mean_{p, b} s_p (o_b(p) - o*(p) [b = l_p])^2 ]
-
-    where v are surface vertices of the posed body and l_v = argmax_b w_vb the
-    part of the largest skinning weight (NASA's part loss; only for part
-    models; lambda = ``aux_weight``). The second term (mu = ``dense_parts``,
-    off by default) extends the same one-hot targets to the training points
-    p, with l_p the part of the nearest surface vertex and s_p = 1 where part
-    l_p is evaluated (inside its box for ``BoxedParts``): not in NASA, but it
-    trains a CPU-sized model in far fewer steps. Each step draws
-    ``poses_per_step`` poses and ``points_per_pose`` points of each.
-    Returns the loss per step.
-    """
-    labels = torch.as_tensor(load().part_labels)
-    P, N = data.occupancy.shape
-    V = data.vertices.shape[1]
-    has_parts = hasattr(model, "part_occupancy")
-    K = getattr(model, "num_parts", 0)
-
-    def loss(step):
-        which = torch.randint(P, (poses_per_step,))
-        idx = torch.randint(N, (poses_per_step, points_per_pose))
-        pts = data.points[which[:, None], idx]
-        target = data.occupancy[which[:, None], idx]
-        T = data.transforms[which]
-        if not has_parts:
-            return nn.functional.binary_cross_entropy(model(pts, T).clamp(1e-6, 1 - 1e-6), target)
-        vid = torch.randint(V, (aux_vertices,))
-        both = torch.cat([pts, data.vertices[which][:, vid]], 1)
-        parts = model.part_occupancy(both, T)                            # (b, n + a, K)
-        occ = model.compose(parts[:, :points_per_pose])
-        bce = nn.functional.binary_cross_entropy(occ.clamp(1e-6, 1 - 1e-6), target)
-        onehot = nn.functional.one_hot(labels[vid], K).to(parts.dtype)
-        aux = ((parts[:, points_per_pose:] - onehot) ** 2).mean()
-        if dense_parts:
-            owner = nn.functional.one_hot(data.part[which[:, None], idx], K).to(parts.dtype)
-            # only where the owner part can answer (inside its box for boxed models)
-            weight = (model.part_support(pts, T).to(parts.dtype) * owner).sum(-1, keepdim=True)
-            err = (parts[:, :points_per_pose] - owner * target[..., None]) ** 2
-            aux = aux + dense_parts * (weight * err).mean()
-        return bce + aux_weight * aux
-
-    name = desc or f"training {getattr(model, 'kind', type(model).__name__)}"
-    return fit(model, loss, steps, lr, seed=seed, desc=name, progress=progress, lr_decay=0.1)
-
-
-# ---------------------------------------------------------------- evaluation
-
-class EvaluationSet(NamedTuple):
-    """Test points with exact labels, NASA's protocol: uniform in the padded box, and near
-    the surface. uniform, near (P, n, 3); uniform_occ, near_occ (P, n) bool;
-    transforms (P, J, 4, 4); joints (P, J, 3) posed joints; vertices (P, V, 3)."""
-    uniform: torch.Tensor
-    near: torch.Tensor
-    uniform_occ: torch.Tensor
-    near_occ: torch.Tensor
-    transforms: torch.Tensor
-    joints: torch.Tensor
-    vertices: torch.Tensor
-
-
-def evaluation_set(pose: torch.Tensor, n: int = 20000, sigma: float = 0.01, padding: float = 0.1,
-                   seed: int = 1000, body: BodyModel | None = None) -> EvaluationSet:
-    """n uniform points in the padded box and n near-surface points (sigma) per pose, with
-    their exact inside/outside labels (``metrics.occupancy_iou``'s protocol, sampled once
-    so that several models are scored on the same points).  pose (P, J, 3)."""
-    body = body if body is not None else BodyModel()
-    out = _posed(body, pose)
-    U, Nr, Uo, No = [], [], [], []
-    for i, v in enumerate(out.vertices):
-        u = sample_uniform(n, bounding_box(v, padding), seed + 2 * i)
-        s = sample_near_surface(v, body.faces, n, (sigma,), seed + 2 * i + 1)
-        U.append(u), Nr.append(s)
-        Uo.append(inside_mesh(u, v, body.faces)), No.append(inside_mesh(s, v, body.faces))
-    return EvaluationSet(torch.stack(U), torch.stack(Nr), torch.stack(Uo), torch.stack(No),
-                         out.transforms, out.joints, out.vertices)
-
-
-@torch.no_grad()
-def predict(model, points: torch.Tensor, transforms: torch.Tensor, chunk: int = 8192,
-            **kwargs) -> torch.Tensor:
-    """Model occupancy in chunks without autograd.  points (B, N, 3) -> (B, N)."""
-    out = [model(points[:, s:s + chunk], transforms, **kwargs) for s in range(0, points.shape[1], chunk)]
-    return torch.cat(out, 1)
-
-
-_PREDICTIONS: dict = {}   # (id(model), id(points), kwargs) -> (model, points, prediction)
-
-
-def _cached_predict(model, points, transforms, **kwargs):
-    """predict(), remembered for the last few (model, point set) pairs so that the IoU and
-    joint-band tables of the same models do not evaluate the networks twice."""
-    key = (id(model), id(points), tuple(sorted(kwargs.items())))
-    hit = _PREDICTIONS.get(key)
-    if hit is not None and hit[0] is model and hit[1] is points and hit[3] == _version(model):
-        return hit[2]
-    out = predict(model, points, transforms, **kwargs)
-    if len(_PREDICTIONS) > 64:
-        _PREDICTIONS.clear()
-    _PREDICTIONS[key] = (model, points, out, _version(model))
-    return out
-
-
-def _version(model) -> tuple:
-    return tuple(p._version for p in model.parameters()) + (getattr(model, "sharpness", None),)
-
-
-def _mean_iou(model, ev: EvaluationSet, **kwargs) -> dict:
-    res = {}
-    for name, pts, occ in (("iou_uniform", ev.uniform, ev.uniform_occ), ("iou_near", ev.near, ev.near_occ)):
-        res[name] = float(iou(_cached_predict(model, pts, ev.transforms, **kwargs) >= 0.5, occ).mean())
-    return res
-
-
-def iou_table(models: dict, sets: dict) -> dict:
-    """IoU (uniform and near-surface, threshold 0.5, mean over poses) of every model on every set.
-
-    models {name: model}; sets {split name: EvaluationSet}.
-    Returns {model name: {split name: {"iou_uniform": ..., "iou_near": ...}}}.
-    """
-    return {m: {s: _mean_iou(model, ev) for s, ev in sets.items()} for m, model in models.items()}
-
-
-def composition_table(model, ev: EvaluationSet, sharpness=(1.0, 5.0)) -> dict:
-    """IoU of one part model with the hard max and with soft blends of several sharpness s.
-
-    Returns {"max": {...}, "softmax s=5": {...}, ...} with iou_uniform and iou_near.
-    """
-    out = {"max": _mean_iou(model, ev, composition="max")}
-    keep = model.sharpness
-    try:
-        for s in sharpness:
-            model.sharpness = float(s)
-            out[f"softmax s={s:g}"] = _mean_iou(model, ev, composition="softmax")
-    finally:
-        model.sharpness = keep
-    return out
-
-
-def joint_band_table(models: dict, ev: EvaluationSet, near: float = 0.08, far: float = 0.16,
-                     joints=LIMB_JOINTS) -> dict:
-    """Error at joints vs away from them, on the near-surface points.
-
-    d(p) = min over the limb joints k of |p - j_k(theta)| (posed joints). Points
-    with d < ``near`` form the joint band, points with d > ``far`` the rest.
-    In each band: error = fraction of points whose label O >= 0.5 is wrong,
-    and IoU. Returns {model: {"error_joints", "error_away", "iou_joints", "iou_away",
-    "points_joints", "points_away"}} (errors and IoU pooled over poses).
-    """
-    names = load().joint_names
-    ids = [names.index(j) for j in joints]
-    d = torch.cdist(ev.near, ev.joints[:, ids]).min(-1).values          # (P, n)
-    bands = {"joints": d < near, "away": d > far}
-    out = {}
-    for m, model in models.items():
-        pred = _cached_predict(model, ev.near, ev.transforms) >= 0.5
-        row = {}
-        for b, mask in bands.items():
-            p, t = pred[mask], ev.near_occ[mask]
-            row[f"error_{b}"] = float((p != t).double().mean())
-            row[f"iou_{b}"] = float(iou(p, t))
-            row[f"points_{b}"] = int(mask.sum())
-        out[m] = row
-    return out
-
-
-@torch.no_grad()
-def part_label_accuracy(model, ev: EvaluationSet) -> float:
-    """Fraction of surface vertices whose winning part argmax_b o_b is the skinning argmax."""
-    labels = torch.as_tensor(load().part_labels)
-    got = torch.cat([model.part_index(v[None], T[None])[0]
-                     for v, T in zip(ev.vertices, ev.transforms)])
-    return float((got == labels.repeat(len(ev.vertices))).double().mean())
-
-
-def format_table(table: dict, digits: int = 3) -> str:
-    """A nested {row: {split: {metric: value}}} or {row: {metric: value}} table as text."""
-    rows = list(table)
-    first = table[rows[0]]
-    nested = isinstance(next(iter(first.values())), dict)
-    if nested:
-        cols = [(s, k) for s, d in first.items() for k in d]
-        head = ["model"] + [f"{s}:{k}" for s, k in cols]
-        body = [[r] + [f"{table[r][s][k]:.{digits}f}" for s, k in cols] for r in rows]
-    else:
-        cols = list(first)
-        head = ["model"] + cols
-        body = [[r] + [(f"{table[r][c]:.{digits}f}" if isinstance(table[r][c], float)
-                        else str(table[r][c])) for c in cols] for r in rows]
-    widths = [max(len(x[i]) for x in [head] + body) for i in range(len(head))]
-    return "\n".join("  ".join(c.rjust(w) for c, w in zip(line, widths)) for line in [head] + body)
-
-
-# ---------------------------------------------------------------- the seeded claims
-
-class Experiment(NamedTuple):
-    models: dict        # {"U": model, "R": ..., "D": ..., "C": ...}
-    sets: dict          # {"test_in": EvaluationSet, "test_ood": EvaluationSet}
-    iou: dict           # iou_table(models, sets)
-    bands: dict         # joint_band_table on test_in and test_ood: {split: {model: {...}}}
-    losses: dict        # training loss curves
-
-
-def articulated_experiment(kinds=("U", "R", "D", "C"), n_train: int = 16, n_test: int = 4,
-                           steps: int = 300, n_eval: int = 10000, seed: int = 0,
-                           progress: bool = True, dense_parts: float = 10.0, lr: float = 1e-2,
-                           steps_by_kind: dict | None = None) -> Experiment:
-    """Train each model kind on ``split("train", n_train)`` and score it on
-    ``split("test_in", n_test)`` and ``split("test_ood", n_test)`` (seeded, deterministic).
-
-    Claims it measures: D >= R in IoU on test_in; U loses the most IoU from
-    test_in to test_ood; R errs more near the limb joints than away from them.
-    """
-    from .poses import split
-    body = BodyModel()
-    data = occupancy_dataset(split("train", n_train), seed=seed, body=body)
-    sets = {s: evaluation_set(split(s, n_test), n_eval, seed=seed + 1000, body=body)
-            for s in ("test_in", "test_ood")}
-    models, losses = {}, {}
-    for k in kinds:
-        models[k] = make_model(k, body, seed=seed)
-        n = (steps_by_kind or {}).get(k, steps)
-        losses[k] = train_occupancy(models[k], data, n, lr=lr, seed=seed, progress=progress,
-                                    dense_parts=dense_parts)
-    table = iou_table(models, sets)
-    bands = {s: joint_band_table(models, ev) for s, ev in sets.items()}
-    return Experiment(models, sets, table, bands, losses)
+    with seeded(seed):
+        return KINDS[kind](body, **kwargs)

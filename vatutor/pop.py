@@ -28,269 +28,35 @@ Notation (POP, SCALE):
 - **Seams**: UV triangles that meet across a UV cut are far apart in the map, so the decoder
   sees two different inputs for the same body point and puts two different points there.
 
+The UV maps and frames live in ``vatutor.uvmaps`` (re-exported here).
 Shapes: B poses, R map resolution, N points (texels), M scan points, V vertices, J joints.
+The lecture's seeded claims (POP vs LBS, the seam gap, timings) live in
+``vatutor.experiments.lecture08``.
 """
 from __future__ import annotations
 
-import math
-import time
 from typing import NamedTuple
 
 import numpy as np
 import torch
 from torch import nn
 
-from scipy.spatial import cKDTree
-
-from .body import BodyModel, lbs, load
+from .body import load
 from .checks import check_tensor
-from .clothing import clothed_mesh, clothed_scan, garment_template, skin_template
-from .geometry import mesh_from_field, vertex_normals
-from .metrics import chamfer, nearest_distances
-from .nn import MLP, fit, positional_encoding
-from .poses import split
+from .clothing import clothed_scan, seam_edges, uv_islands
+from .geometry import nearest
+from .metrics import chamfer
+from .nn import MLP, fit, positional_encoding, seeded
+from .uvmaps import (UVRaster, barycentric_lookup, frame_jumps, lbs_frames, local_to_world, nearest_rotation, posmap,
+                     sample_texels, scale_frames, texel_neighbour_pairs, texel_uv, uv_rasterize)
 
 __all__ = ["UVRaster", "uv_rasterize", "texel_uv", "barycentric_lookup", "posmap", "lbs_frames",
            "scale_frames", "nearest_rotation", "local_to_world", "sample_texels", "uv_islands",
            "nearest_neighbors", "chamfer_scan_to_model", "point_to_plane", "normal_l1",
            "residual_l2", "pop_losses", "PoseEncoder", "POPDecoder", "PointOutput",
            "ClothingData", "make_dataset", "train_pop", "decode", "evaluate_points",
-           "seam_edges", "SeamSamples", "seam_samples", "seam_gap", "pop_vs_lbs", "representation_timings", "frame_jumps"]
-
-
-# ---------------------------------------------------------------- UV position maps
-
-class UVRaster(NamedTuple):
-    """Which UV triangle covers each texel: face (R, R) long (-1 where invalid),
-    bary (R, R, 3) barycentric coordinates, mask (R, R) bool, island (R, R) long the UV island
-    (connected chart) of the texel's triangle (-1 where invalid). Row i has v = (i + 0.5) / R,
-    column j has u = (j + 0.5) / R (show it with ``origin="lower"``)."""
-    face: torch.Tensor
-    bary: torch.Tensor
-    mask: torch.Tensor
-    island: torch.Tensor
-
-
-def uv_islands(uv_faces: torch.Tensor) -> torch.Tensor:
-    """UV island (connected chart) of every face: faces sharing a UV vertex are in the same
-    island.  uv_faces (F, 3) -> (F,) long island ids 0..I-1."""
-    import scipy.sparse as sp
-    from scipy.sparse.csgraph import connected_components
-    check_tensor("uv_faces", uv_faces, ("F", 3), floating=False)
-    f = uv_faces.numpy()
-    U = int(f.max()) + 1
-    rows = np.repeat(np.arange(len(f)), 3)
-    A = sp.coo_matrix((np.ones(rows.size), (rows, f.ravel())), shape=(len(f), U)).tocsr()
-    n, vertex_island = connected_components(sp.bmat([[None, A], [A.T, None]]), directed=False)
-    return torch.as_tensor(vertex_island[:len(f)], dtype=torch.long).unique(return_inverse=True)[1]
-
-
-def texel_uv(resolution: int) -> torch.Tensor:
-    """UV coordinates of texel centres, ((j + 0.5) / R, (i + 0.5) / R) at [i, j].  -> (R, R, 2)."""
-    c = (torch.arange(resolution, dtype=torch.float32) + 0.5) / resolution
-    v, u = torch.meshgrid(c, c, indexing="ij")
-    return torch.stack([u, v], -1)
-
-
-def uv_rasterize(uv: torch.Tensor, uv_faces: torch.Tensor, resolution: int) -> UVRaster:
-    """Rasterise a UV layout: for each texel centre q, the triangle f with q inside and
-    q = a uv_{f,0} + b uv_{f,1} + c uv_{f,2}, a, b, c >= 0.
-
-    uv (U, 2) in [0, 1]; uv_faces (F, 3) indices into uv; resolution R.
-    Where triangles overlap, the one containing q most deeply (largest min(a, b, c)) wins.
-    Returns UVRaster(face (R, R), bary (R, R, 3), mask (R, R)).
-    """
-    check_tensor("uv", uv, ("U", 2))
-    check_tensor("uv_faces", uv_faces, ("F", 3), floating=False)
-    if uv_faces.is_floating_point() or (len(uv_faces) and int(uv_faces.max()) >= len(uv)):
-        raise ValueError(f"uv_faces: expected integer indices into uv (< {len(uv)})")
-    if not isinstance(resolution, int) or resolution < 1:
-        raise ValueError(f"resolution: expected a positive int, got {resolution!r}")
-    R = resolution
-    tri = uv.detach().double().numpy()[uv_faces.numpy()] * R - 0.5      # texel-centre units
-    lo = np.clip(np.ceil(tri.min(1)), 0, R - 1).astype(np.int64)        # (F, 2) x, y
-    hi = np.clip(np.floor(tri.max(1)), 0, R - 1).astype(np.int64)
-    span = np.maximum(hi - lo + 1, 0)
-    span[(tri.max(1) < 0).any(1) | (tri.min(1) > R - 1).any(1)] = 0
-    counts = span[:, 0] * span[:, 1]
-    f = np.repeat(np.arange(len(tri)), counts)
-    local = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
-    w = np.repeat(span[:, 0], counts)
-    x = np.repeat(lo[:, 0], counts) + local % np.maximum(w, 1)
-    y = np.repeat(lo[:, 1], counts) + local // np.maximum(w, 1)
-    t = tri[f]
-    q = np.stack([x, y], 1).astype(np.float64)
-    e1, e2, d = t[:, 1] - t[:, 0], t[:, 2] - t[:, 0], q - t[:, 0]
-    det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
-    safe = np.where(np.abs(det) < 1e-14, 1.0, det)
-    b1 = (d[:, 0] * e2[:, 1] - d[:, 1] * e2[:, 0]) / safe
-    b2 = (e1[:, 0] * d[:, 1] - e1[:, 1] * d[:, 0]) / safe
-    bary = np.stack([1 - b1 - b2, b1, b2], 1)
-    depth = np.where(np.abs(det) < 1e-14, -np.inf, bary.min(1))
-    ok = depth >= -1e-9
-    f, x, y, bary, depth = f[ok], x[ok], y[ok], bary[ok], depth[ok]
-    order = np.lexsort((-depth, y * R + x))                            # deepest first per texel
-    cell = (y * R + x)[order]
-    first = np.ones(len(cell), bool)
-    first[1:] = cell[1:] != cell[:-1]
-    sel = order[first]
-    face = np.full(R * R, -1, np.int64)
-    B = np.zeros((R * R, 3))
-    face[(y * R + x)[sel]] = f[sel]
-    B[(y * R + x)[sel]] = np.clip(bary[sel], 0, None) / np.clip(bary[sel], 0, None).sum(1, keepdims=True)
-    face = torch.from_numpy(face.reshape(R, R))
-    island = torch.where(face >= 0, uv_islands(uv_faces)[face.clamp(min=0)], -1)
-    return UVRaster(face, torch.from_numpy(B.reshape(R, R, 3)).to(uv.dtype), face >= 0, island)
-
-
-def barycentric_lookup(values: torch.Tensor, faces: torch.Tensor, face_index: torch.Tensor,
-                       bary: torch.Tensor) -> torch.Tensor:
-    """Interpolate per-vertex values at surface points: q_i = sum_k bary_ik values[faces[f_i, k]].
-
-    values (V, C) or (B, V, C); faces (F, 3) long; face_index (N,) long; bary (N, 3).
-    Returns (N, C) or (B, N, C).
-    """
-    check_tensor("values", values, ("B?", "V", "C"))
-    check_tensor("faces", faces, ("F", 3), floating=False)
-    check_tensor("face_index", face_index, ("N",), floating=False)
-    check_tensor("bary", bary, (face_index.shape[0], 3))
-    corners = values[..., faces[face_index], :]                        # (..., N, 3, C)
-    return (bary.to(values.dtype)[..., None] * corners).sum(-2)
-
-
-def posmap(vertices: torch.Tensor, faces: torch.Tensor, raster: UVRaster) -> torch.Tensor:
-    """UV position map of posed bodies: P[b, i, j] = p of texel (i, j), 0 where invalid.
-
-    vertices (B, V, 3); faces (F, 3); raster from ``uv_rasterize``.  -> (B, R, R, 3).
-    """
-    check_tensor("vertices", vertices, ("B", "V", 3))
-    R = raster.mask.shape[0]
-    m = raster.mask.reshape(-1)
-    p = barycentric_lookup(vertices, faces, raster.face.reshape(-1)[m], raster.bary.reshape(-1, 3)[m])
-    out = vertices.new_zeros(vertices.shape[0], R * R, 3)
-    out[:, m] = p
-    return out.reshape(-1, R, R, 3)
-
-
-# ---------------------------------------------------------------- local frames
-
-def nearest_rotation(M: torch.Tensor) -> torch.Tensor:
-    """The rotation closest to M in the Frobenius norm: U diag(1, 1, det(U V^T)) V^T of
-    M = U S V^T (the polar decomposition's rotation).  (..., 3, 3) -> (..., 3, 3)."""
-    check_tensor("M", M, (..., 3, 3))
-    U, _, Vh = torch.linalg.svd(M)
-    d = torch.det(U @ Vh)
-    D = torch.ones_like(M[..., 0])
-    D[..., 2] = d
-    return U @ (D[..., None] * Vh)
-
-
-def lbs_frames(weights: torch.Tensor, faces: torch.Tensor, face_index: torch.Tensor,
-               bary: torch.Tensor, transforms: torch.Tensor, orthonormal: bool = True) -> torch.Tensor:
-    """POP's local frames: T_i = rot( sum_k w_ik B_k[:3, :3] ), w_i = sum_c bary_ic w_{f_i,c}.
-
-    weights (V, J) vertex skinning weights; faces (F, 3); face_index (N,); bary (N, 3);
-    transforms (B, J, 4, 4) bone transforms B_k. orthonormal: project the blend onto the
-    nearest rotation (else return the blended 3x3 matrix, which LBS shrinks where bones disagree).
-    Returns (B, N, 3, 3).
-    """
-    check_tensor("transforms", transforms, ("B", "J", 4, 4))
-    B, J = transforms.shape[:2]
-    check_tensor("weights", weights, ("V", J))
-    w = barycentric_lookup(weights, faces, face_index, bary)           # (N, J)
-    M = torch.einsum("nj,bjrc->bnrc", w.to(transforms.dtype), transforms[..., :3, :3])
-    return nearest_rotation(M) if orthonormal else M
-
-
-def scale_frames(vertices: torch.Tensor, faces: torch.Tensor, face_index: torch.Tensor) -> torch.Tensor:
-    """SCALE's per-triangle frames: T = [t, n x t, n] (columns), t = normalize(v1 - v0),
-    n the unit face normal.
-
-    vertices (B, V, 3); faces (F, 3); face_index (N,).  -> (B, N, 3, 3) rotations.
-    """
-    check_tensor("vertices", vertices, ("B", "V", 3))
-    check_tensor("face_index", face_index, ("N",), floating=False)
-    tri = vertices[:, faces[face_index]]                               # (B, N, 3, 3)
-    t = nn.functional.normalize(tri[:, :, 1] - tri[:, :, 0], dim=-1)
-    n = nn.functional.normalize(torch.linalg.cross(tri[:, :, 1] - tri[:, :, 0],
-                                                   tri[:, :, 2] - tri[:, :, 0]), dim=-1)
-    return torch.stack([t, torch.linalg.cross(n, t), n], -1)
-
-
-def local_to_world(frames: torch.Tensor, residuals: torch.Tensor, body_points: torch.Tensor) -> torch.Tensor:
-    """x_i = T_i r_i + p_i.
-
-    frames (B, N, 3, 3); residuals (B, N, 3) in the local frame; body_points (B, N, 3).
-    Returns (B, N, 3).
-    """
-    check_tensor("frames", frames, ("B", "N", 3, 3))
-    B, N = frames.shape[:2]
-    check_tensor("residuals", residuals, (B, N, 3))
-    check_tensor("body_points", body_points, (B, N, 3))
-    return (frames @ residuals[..., None])[..., 0] + body_points
-
-
-def frame_jumps(frames: torch.Tensor, raster: UVRaster) -> torch.Tensor:
-    """Angle (radians) between the frames of 4-neighbour valid texels, one value per pair:
-    theta = arccos((tr(T_a^T T_b) - 1) / 2).  frames (N, 3, 3) in the order of the valid
-    texels (row-major) -> (P,)."""
-    pairs = _neighbour_pairs(raster)
-    tr = (frames[pairs[:, 0]] * frames[pairs[:, 1]]).sum((-1, -2))
-    return torch.arccos(((tr - 1) / 2).clamp(-1, 1))
-
-
-# ---------------------------------------------------------------- features at UV points
-
-def sample_texels(features: torch.Tensor, raster: UVRaster, uv: torch.Tensor,
-                  island: torch.Tensor | None = None) -> torch.Tensor:
-    """Bilinear lookup of texel features at UV points, from valid texels of the point's own UV
-    island only:
-
-        z(u) = sum_k w_k(u) a_k F_k / sum_k w_k(u) a_k      (the 4 nearest texel centres k)
-
-    with w_k the bilinear weights and a_k = 1 if texel k is valid and in the island of u (any
-    valid texel if ``island`` is None). At a texel centre z is that texel's feature exactly;
-    near an island's edge neither invalid texels nor a neighbouring island leak in. Where no
-    corner qualifies (an island thinner than a texel) the nearest qualifying texel is used.
-
-    features (B, C, R, R); raster (its mask and island maps are used); uv (N, 2) in [0, 1];
-    island (N,) long or None  ->  (B, N, C).
-    """
-    check_tensor("features", features, ("B", "C", "R", "R"))
-    B, C, R = features.shape[:3]
-    check_tensor("raster.mask", raster.mask, (R, R), floating=False)
-    check_tensor("uv", uv, ("N", 2))
-    if island is not None:
-        check_tensor("island", island, (uv.shape[0],), floating=False)
-    lab = torch.where(raster.mask, raster.island, -1).reshape(-1)        # (R^2,)
-    xy = uv.to(features.dtype) * R - 0.5
-    x0 = xy.floor()
-    t = xy - x0
-    x0 = x0.long()
-    flat, wts = [], []
-    for dx, dy in ((0, 0), (1, 0), (0, 1), (1, 1)):
-        cx, cy = x0[:, 0] + dx, x0[:, 1] + dy
-        inside = (cx >= 0) & (cx < R) & (cy >= 0) & (cy < R)
-        k = cy.clamp(0, R - 1) * R + cx.clamp(0, R - 1)
-        w = (t[:, 0] if dx else 1 - t[:, 0]) * (t[:, 1] if dy else 1 - t[:, 1])
-        ok = inside & (lab[k] >= 0) & (lab[k] == island if island is not None else True)
-        flat.append(k)
-        wts.append(w * ok)
-    flat, wts = torch.stack(flat, 1), torch.stack(wts, 1)                # (N, 4)
-    total = wts.sum(1)
-    lost = total <= 1e-12
-    if bool(lost.any()):
-        centres = texel_uv(R).reshape(-1, 2).to(uv.dtype)
-        cand = torch.nonzero(lab >= 0)[:, 0]
-        d = torch.cdist(uv[lost], centres[cand])
-        if island is not None:
-            d = torch.where(lab[cand][None] == island[lost][:, None], d, torch.inf)
-        flat[lost, 0] = cand[d.argmin(1)]
-        wts[lost] = torch.tensor([1.0, 0, 0, 0], dtype=wts.dtype)
-        total = wts.sum(1)
-    wts = wts / total[:, None]
-    F = features.reshape(B, C, R * R)[..., flat]                         # (B, C, N, 4)
-    return (F * wts).sum(-1).transpose(1, 2)
+           "seam_edges", "SeamSamples", "seam_samples", "frame_jumps",
+           "texel_neighbour_pairs"]
 
 
 # ---------------------------------------------------------------- losses
@@ -300,7 +66,7 @@ def nearest_neighbors(source: torch.Tensor, target: torch.Tensor, method: str = 
     """Nearest target of every source point and nearest source of every target point, without
     autograd (the losses gather the pairs and differentiate through them).
 
-    method "kdtree": scipy's cKDTree per sample (fast on a CPU); "brute": exact squared
+    method "kdtree": ``geometry.nearest`` per sample (a k-d tree, fast on a CPU); "brute": exact squared
     distances |s|^2 - 2 s.t + |t|^2 in torch, ``chunk`` source points at a time (memory
     chunk x M), both directions from the same distance blocks.
     source (B, N, 3); target (B, M, 3).  Returns (B, N) long argmin_j |s_i - t_j| and
@@ -312,10 +78,9 @@ def nearest_neighbors(source: torch.Tensor, target: torch.Tensor, method: str = 
         raise ValueError(f"method: expected 'kdtree' or 'brute', got {method!r}")
     B, N, M = source.shape[0], source.shape[1], target.shape[1]
     if method == "kdtree":
-        s_np, t_np = source.detach().double().numpy(), target.detach().double().numpy()
-        s2t = np.stack([cKDTree(t_np[b]).query(s_np[b])[1] for b in range(B)])
-        t2s = np.stack([cKDTree(s_np[b]).query(t_np[b])[1] for b in range(B)])
-        return torch.as_tensor(s2t, dtype=torch.long), torch.as_tensor(t2s, dtype=torch.long)
+        s2t = torch.stack([nearest(source[b], target[b])[1] for b in range(B)])
+        t2s = torch.stack([nearest(target[b], source[b])[1] for b in range(B)])
+        return s2t, t2s
     s2t = torch.empty(B, N, dtype=torch.long)
     best = torch.full((B, M), float("inf"), dtype=source.dtype)
     t2s = torch.zeros(B, M, dtype=torch.long)
@@ -571,8 +336,8 @@ def train_pop(data: ClothingData, steps: int = 300, batch: int = 4, points: int 
     scan points of each; loss ``pop_losses``. Adam, learning rate decayed 10x over the run.
     Returns (model, loss history).
     """
-    torch.manual_seed(seed)
-    model = POPDecoder(len(data.outfits), data.raster.mask.shape[0], **model_kw)
+    with seeded(seed):
+        model = POPDecoder(len(data.outfits), data.raster.mask.shape[0], **model_kw)
     S, N, M = len(data.outfit), len(data.uv), data.scan.shape[1]
     g = torch.Generator().manual_seed(seed)
 
@@ -602,67 +367,7 @@ def evaluate_points(points: torch.Tensor, scan: torch.Tensor) -> dict:
             "chamfer_mm": float((acc + comp) / 2)}
 
 
-# ---------------------------------------------------------------- claim 1: POP vs LBS
-
-def pop_vs_lbs(resolution: int = 64, query_resolution: int = 128, train_poses: int = 16,
-               test_poses: int = 8, steps: int = 300, n_scan: int = 8000, n_eval: int = 40000,
-               seed: int = 0, progress: bool = True, test_split: str = "test_in", **train_kw) -> dict:
-    """POP's decoded points vs plain LBS of the garment template on unseen poses.
-
-    Trains on ``train_poses`` poses of poses.split("train") (each outfit), tests on
-    ``test_poses`` poses of ``test_split``, against test scans of ``n_eval`` points (dense, so
-    that the scan's own sampling adds little to the distances). The LBS baseline skins each
-    outfit's rest-pose scan (as many points as POP decodes) with its nearest body vertex's
-    weights. Returns
-    {"pop": {model_to_scan_mm, scan_to_model_mm, chamfer_mm}, "lbs": {...}, "model", "train",
-    "test", "history"} (mean over test samples).
-    """
-    body = BodyModel()
-    train = make_dataset(body, split("train", train_poses, seed), resolution=resolution,
-                         n_scan=n_scan, seed=seed, query_resolution=query_resolution)
-    test = make_dataset(body, split(test_split, test_poses), resolution=resolution,
-                        n_scan=n_eval, seed=seed + 7, query_resolution=query_resolution)
-    model, history = train_pop(train, steps=steps, seed=seed, progress=progress, **train_kw)
-    with torch.no_grad():
-        pop_pts = decode(model, test).points
-    P = len(test.pose) // len(test.outfits)
-    lbs_pts = []
-    for k, name in enumerate(test.outfits):
-        tpl = garment_template(body, name, n=len(test.uv), seed=seed + 3)
-        lbs_pts.append(skin_template(tpl, test.transforms[k * P:(k + 1) * P])[0])
-    lbs_pts = torch.cat(lbs_pts)
-    return {"pop": evaluate_points(pop_pts, test.scan), "lbs": evaluate_points(lbs_pts, test.scan),
-            "model": model, "train": train, "test": test, "history": history,
-            "lbs_points": lbs_pts}
-
-
-# ---------------------------------------------------------------- claim 2: seams
-
-def seam_edges(faces: torch.Tensor, uv_faces: torch.Tensor) -> torch.Tensor:
-    """Mesh edges cut by the UV layout: edges whose two faces give an end point different UV
-    vertices.
-
-    faces, uv_faces (F, 3) long (a closed, consistently oriented mesh). Returns (E, 2, 3) long:
-    for seam edge e with end points a, b, out[e, 0] = (f_A, corner of a in f_A, corner of b in
-    f_A) and out[e, 1] the same for the face f_B on the other side of the cut.
-    """
-    check_tensor("faces", faces, ("F", 3), floating=False)
-    check_tensor("uv_faces", uv_faces, faces.shape, floating=False)
-    F, UF = faces.numpy(), uv_faces.numpy()
-    c0, c1 = np.array([0, 1, 2]), np.array([1, 2, 0])
-    a, b = F[:, c0].ravel(), F[:, c1].ravel()                          # directed edges a -> b
-    face = np.repeat(np.arange(len(F)), 3)
-    k0, k1 = np.tile(c0, len(F)), np.tile(c1, len(F))
-    key = np.minimum(a, b) * (int(F.max()) + 1) + np.maximum(a, b)
-    order = np.argsort(key, kind="stable")
-    pair = np.nonzero(key[order][1:] == key[order][:-1])[0]
-    i, j = order[pair], order[pair + 1]
-    # the neighbour runs the edge the other way: a is at its corner k1, b at k0
-    cut = (UF[face[i], k0[i]] != UF[face[j], k1[j]]) | (UF[face[i], k1[i]] != UF[face[j], k0[j]])
-    i, j = i[cut], j[cut]
-    out = np.stack([np.stack([face[i], k0[i], k1[i]], 1), np.stack([face[j], k1[j], k0[j]], 1)], 1)
-    return torch.from_numpy(out)
-
+# ---------------------------------------------------------------- seams
 
 class SeamSamples(NamedTuple):
     """Points on the UV cuts, seen from both sides: face (2, S), bary (2, S, 3), uv (2, S, 2),
@@ -693,123 +398,3 @@ def seam_samples(samples_per_edge: int = 2) -> SeamSamples:
     return SeamSamples(*(torch.stack(t) for t in zip(*out)))
 
 
-def seam_gap(model: POPDecoder, data: ClothingData, index=None, samples_per_edge: int = 2,
-             margin: float = 0.03) -> dict:
-    """The seam gap, measured. Every body point p on a UV cut is decoded twice, from its UV
-    position on either side of the cut: x_A = T r(u_A) + p and x_B = T r(u_B) + p, and
-
-        gap = |x_A - x_B|       (0 for a decoder that is continuous across the cut).
-
-    It is compared with the average point spacing elsewhere: the mean distance from a decoded
-    point to its nearest decoded neighbour, over texels whose body point is more than ``margin``
-    metres from every seam. Also reported: the mean distance between the decoded points of
-    4-neighbour texels ("grid_spacing_mm", the texel footprint, a looser scale) and the
-    nearest-neighbour spacing of the body points themselves ("body_spacing_mm").
-
-    Returns means over the samples ``index`` (default all) in mm: {"gap_mm", "gap_p90_mm",
-    "spacing_mm", "grid_spacing_mm", "ratio" (gap / spacing), "body_spacing_mm",
-    "seam_points"}, and the decoded seam points "seam_a", "seam_b"
-    (B, S, 3) for pictures.
-    """
-    body = BodyModel()
-    ss = seam_samples(samples_per_edge)
-    idx = torch.arange(len(data.outfit)) if index is None else torch.as_tensor(index).reshape(-1)
-    out = body(pose=data.pose[idx])
-    p = barycentric_lookup(out.vertices, body.faces, ss.face[0], ss.bary[0])
-    T = lbs_frames(body.lbs_weights, body.faces, ss.face[0], ss.bary[0], out.transforms)
-    with torch.no_grad():
-        xa = decode(model, data, idx, ss.uv[0], ss.island[0], p, T).points
-        xb = decode(model, data, idx, ss.uv[1], ss.island[1], p, T).points
-        grid = decode(model, data, idx).points
-    gap = (xa - xb).norm(dim=-1)
-    spacing, body_spacing = [], []
-    for b in range(len(idx)):
-        far = cKDTree(p[b].numpy()).query(data.body_points[idx[b]].numpy())[0] > margin
-        for pts, acc in ((grid[b], spacing), (data.body_points[idx[b]], body_spacing)):
-            d = cKDTree(pts.numpy()).query(pts.numpy(), k=2)[0][:, 1]
-            acc.append(d[far].mean())
-    spacing_mm = float(np.mean(spacing)) * 1000
-    return {"gap_mm": float(gap.mean()) * 1000, "gap_p90_mm": float(gap.quantile(0.9)) * 1000,
-            "spacing_mm": spacing_mm, "ratio": float(gap.mean()) * 1000 / spacing_mm,
-            "grid_spacing_mm": float(_grid_spacing(grid, data.query)) * 1000,
-            "body_spacing_mm": float(np.mean(body_spacing)) * 1000,
-            "seam_points": int(gap.shape[1]), "seam_a": xa, "seam_b": xb}
-
-
-def _grid_spacing(points: torch.Tensor, raster: UVRaster) -> torch.Tensor:
-    """Mean |x_a - x_b| over 4-neighbour valid texel pairs.  points (B, N, 3) -> scalar."""
-    pairs = _neighbour_pairs(raster)
-    return (points[:, pairs[:, 0]] - points[:, pairs[:, 1]]).norm(dim=-1).mean()
-
-
-def _neighbour_pairs(raster: UVRaster) -> torch.Tensor:
-    """Index pairs (P, 2) of horizontally and vertically adjacent valid texels, into the
-    valid texels in row-major order."""
-    R = raster.mask.shape[0]
-    idx = torch.full((R, R), -1, dtype=torch.long)
-    idx[raster.mask] = torch.arange(int(raster.mask.sum()))
-    pairs = []
-    for a, b in ((idx[:, :-1], idx[:, 1:]), (idx[:-1], idx[1:])):
-        ok = (a >= 0) & (b >= 0)
-        pairs.append(torch.stack([a[ok], b[ok]], 1))
-    return torch.cat(pairs)
-
-
-# ---------------------------------------------------------------- meshes vs implicits vs points
-
-def _timed(fn, repeats: int = 3) -> float:
-    best = math.inf
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t)
-    return best
-
-
-def representation_timings(model: POPDecoder, data: ClothingData, implicit_resolution: int = 64,
-                           repeats: int = 3) -> dict:
-    """Time to produce one posed clothed shape (seconds, best of ``repeats``, one sample):
-
-    - mesh: LBS of the rest-pose clothed mesh (every vertex skinned with its nearest body
-      vertex's weights) plus vertex normals;
-    - implicit: a field network of the POP decoder's size (an MLP on gamma(x) with the same
-      width and depth) on an R^3 grid, then marching cubes (the surface is an ellipsoid plus a
-      small network term: the cost does not depend on the weights);
-    - points: the POP pose encoder and decoder on every valid texel.
-
-    Returns {name: {"seconds", "elements"}} with elements the number of vertices / grid queries /
-    points produced.
-    """
-    body = BodyModel()
-    name = data.outfits[int(data.outfit[0])]
-    mesh = clothed_mesh(body().vertices[0], name)
-    _, near = nearest_distances(mesh.vertices, body.v_template)
-    weights = body.lbs_weights[near]
-    T = data.transforms[:1]
-
-    def mesh_fn():
-        v = lbs(mesh.vertices, weights, T)[0]
-        vertex_normals(v, mesh.faces)
-
-    hidden, layers = model.mlp.hidden[0].out_features, len(model.mlp.hidden)
-    field = MLP(3 * 5, 1, hidden, layers, activation="relu")
-    axes = torch.tensor([0.35, 0.95, 0.2])
-    center = data.root[0]
-
-    def sdf(x):
-        with torch.no_grad():
-            return ((x - center) / axes).norm(dim=-1) - 1 + 0.01 * field(positional_encoding(x, 2))[:, 0]
-
-    bounds = torch.stack([center - 1.1 * axes, center + 1.1 * axes])
-    mc = {}
-
-    def implicit_fn():
-        mc["mesh"] = mesh_from_field(sdf, bounds, implicit_resolution, level=0.0, inside="below")
-
-    def points_fn():
-        with torch.no_grad():
-            decode(model, data, [0])
-
-    return {"mesh": {"seconds": _timed(mesh_fn, repeats), "elements": len(mesh.vertices)},
-            "implicit": {"seconds": _timed(implicit_fn, repeats), "elements": implicit_resolution ** 3},
-            "points": {"seconds": _timed(points_fn, repeats), "elements": len(data.uv)}}
