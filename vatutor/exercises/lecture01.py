@@ -152,15 +152,19 @@ def _iou_hidden():
 
 
 EXERCISES = [
-    Exercise("01.occupancy_from_sdf", 2, "occupancy_from_sdf", occupancy_from_sdf, _occ_cases, _occ_hidden,
+    Exercise(name="01.occupancy_from_sdf", points=2, function="occupancy_from_sdf", reference=occupancy_from_sdf,
+             cases=_occ_cases, hidden_cases=_occ_hidden,
              atol=1e-6, rtol=1e-5, properties=(_occ_in_unit_range,),
              description="Occupancy [s < 0] (T = 0) or sigmoid(-s / T) from signed distances."),
-    Exercise("01.projection_step", 3, "projection_step", projection_step, _proj_cases, _proj_hidden,
+    Exercise(name="01.projection_step", points=3, function="projection_step", reference=projection_step,
+             cases=_proj_cases, hidden_cases=_proj_hidden,
              atol=1e-5, rtol=1e-4, properties=(_on_sphere,),
              description="One NDF projection step q = p - u grad u / |grad u|."),
-    Exercise("01.sphere_trace_step", 2, "sphere_trace_step", sphere_trace_step, _trace_cases, _trace_hidden,
+    Exercise(name="01.sphere_trace_step", points=2, function="sphere_trace_step", reference=sphere_trace_step,
+             cases=_trace_cases, hidden_cases=_trace_hidden,
              atol=1e-6, rtol=1e-5,
              description="One sphere-tracing step: hit where u < epsilon, else t + alpha u."),
-    Exercise("01.grid_iou", 2, "grid_iou", grid_iou, _iou_cases, _iou_hidden, atol=1e-9, rtol=1e-9,
+    Exercise(name="01.grid_iou", points=2, function="grid_iou", reference=grid_iou,
+             cases=_iou_cases, hidden_cases=_iou_hidden, atol=1e-9, rtol=1e-9,
              description="IoU of two occupancy grids over their last three dimensions."),
 ]

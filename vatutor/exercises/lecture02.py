@@ -106,14 +106,17 @@ def _ms_hidden():
 
 
 EXERCISES = [
-    Exercise("02.voxelize", 2, "voxelize", voxelize, _voxelize_cases, _voxelize_hidden,
+    Exercise(name="02.voxelize", points=2, function="voxelize", reference=voxelize,
+             cases=_voxelize_cases, hidden_cases=_voxelize_hidden,
              atol=0, rtol=0,
              description="Occupancy grid (R, R, R) of a point cloud in a box; drop points outside."),
-    Exercise("02.sample_grid", 3, "sample_grid", sample_grid, _sample_cases, _sample_hidden,
+    Exercise(name="02.sample_grid", points=3, function="sample_grid", reference=sample_grid,
+             cases=_sample_cases, hidden_cases=_sample_hidden,
              atol=1e-5, rtol=1e-4,
              description="Trilinear interpolation of a cell-centred grid (B, C, X, Y, Z) at points "
                          "(B, N, 3) in the unit cube, -> (B, N, C)."),
-    Exercise("02.multiscale_features", 3, "multiscale_features", multiscale_features, _ms_cases,
-             _ms_hidden, atol=1e-5, rtol=1e-4,
+    Exercise(name="02.multiscale_features", points=3, function="multiscale_features", reference=multiscale_features,
+             cases=_ms_cases,
+             hidden_cases=_ms_hidden, atol=1e-5, rtol=1e-4,
              description="Concatenate every grid sampled at the point and its 6 axis neighbours."),
 ]

@@ -5,28 +5,14 @@ import torch
 
 from ..body import forward_kinematics, lbs, load, rodrigues
 from ._core import Case, Exercise, seeded as _g
-
-
-def _random_transforms(B, J, seed, dtype=torch.float32):
-    """(B, J, 4, 4) random rigid transforms."""
-    g = _g(seed)
-    R = rodrigues(torch.randn(B, J, 3, generator=g, dtype=dtype))
-    T = torch.zeros(B, J, 4, 4, dtype=dtype)
-    T[..., :3, :3] = R
-    T[..., :3, 3] = 0.3 * torch.randn(B, J, 3, generator=g, dtype=dtype)
-    T[..., 3, 3] = 1
-    return T
+from .inputs import random_transforms as _random_transforms, random_tree as _random_tree
+from .inputs import random_weights
 
 
 def _random_weights(N, J, seed, batch=None, dtype=torch.float32):
-    shape = (N, J) if batch is None else (batch, N, J)
-    return torch.softmax(3 * torch.randn(*shape, generator=_g(seed), dtype=dtype), -1)
+    return random_weights(*((N, J) if batch is None else (batch, N, J)), seed=seed, dtype=dtype)
 
 
-def _random_tree(J, seed):
-    """parents with parents[0] = -1 and parents[k] < k."""
-    g = _g(seed)
-    return torch.tensor([-1] + [int(torch.randint(0, k, (), generator=g)) for k in range(1, J)])
 
 
 # ---------------------------------------------------------------- 03.rodrigues
@@ -136,12 +122,15 @@ def _fk_hidden():
 
 
 EXERCISES = [
-    Exercise("03.rodrigues", 2, "rodrigues", rodrigues, _rodrigues_cases, _rodrigues_hidden,
+    Exercise(name="03.rodrigues", points=2, function="rodrigues", reference=rodrigues,
+             cases=_rodrigues_cases, hidden_cases=_rodrigues_hidden,
              atol=1e-5, rtol=1e-4, properties=(_is_rotation,),
              description="Axis-angle vectors (..., 3) to rotation matrices (..., 3, 3)."),
-    Exercise("03.forward_kinematics", 3, "forward_kinematics", forward_kinematics, _fk_cases, _fk_hidden,
+    Exercise(name="03.forward_kinematics", points=3, function="forward_kinematics", reference=forward_kinematics,
+             cases=_fk_cases, hidden_cases=_fk_hidden,
              atol=1e-4, rtol=1e-4,
              description="Posed joints (B, J, 3) and bone transforms (B, J, 4, 4) from local rotations."),
-    Exercise("03.lbs", 3, "lbs", lbs, _lbs_cases, _lbs_hidden, atol=1e-5, rtol=1e-4,
+    Exercise(name="03.lbs", points=3, function="lbs", reference=lbs,
+             cases=_lbs_cases, hidden_cases=_lbs_hidden, atol=1e-5, rtol=1e-4,
              description="Linear blend skinning of points with weights and bone transforms."),
 ]

@@ -6,7 +6,7 @@ import torch
 
 from ..parts import inside_boxes, max_composition, softmax_blend, to_bone_frames
 from ._core import Case, Exercise, seeded as _g
-from .lecture03 import _random_transforms
+from .inputs import random_transforms as _random_transforms
 
 
 def _body_transforms(n, split="test_ood", seed=3):
@@ -142,15 +142,19 @@ def _box_hidden():
 
 
 EXERCISES = [
-    Exercise("04.to_bone_frames", 3, "to_bone_frames", to_bone_frames, _frames_cases, _frames_hidden,
+    Exercise(name="04.to_bone_frames", points=3, function="to_bone_frames", reference=to_bone_frames,
+             cases=_frames_cases, hidden_cases=_frames_hidden,
              atol=1e-5, rtol=1e-4, properties=(_round_trip,),
              description="Every query point in the frame of every bone: x_b = B_b^-1 x."),
-    Exercise("04.max_composition", 2, "max_composition", max_composition, _max_cases, _max_hidden,
+    Exercise(name="04.max_composition", points=2, function="max_composition", reference=max_composition,
+             cases=_max_cases, hidden_cases=_max_hidden,
              atol=1e-6, rtol=1e-5,
              description="O = max_b o_b and the winning part index."),
-    Exercise("04.softmax_blend", 2, "softmax_blend", softmax_blend, _soft_cases, _soft_hidden,
+    Exercise(name="04.softmax_blend", points=2, function="softmax_blend", reference=softmax_blend,
+             cases=_soft_cases, hidden_cases=_soft_hidden,
              atol=1e-5, rtol=1e-4, properties=(_below_max,),
              description="NASA's soft maximum sum_b softmax(s o)_b o_b."),
-    Exercise("04.inside_boxes", 2, "inside_boxes", inside_boxes, _box_cases, _box_hidden,
+    Exercise(name="04.inside_boxes", points=2, function="inside_boxes", reference=inside_boxes,
+             cases=_box_cases, hidden_cases=_box_hidden,
              description="COAP's box test: is x_b inside [lo_b, hi_b] for each part?"),
 ]

@@ -8,20 +8,11 @@ from ..body import rodrigues
 from ..rootfind import broyden_update
 from ..skinning import backward_lbs, blend_transforms, initial_guesses, posed_occupancy
 from ._core import Case, Exercise, seeded as _g
-
-
-def _transforms(B, J, seed, dtype=torch.float32, angle=1.0):
-    """(B, J, 4, 4) random rigid transforms (rotations of up to about ``angle`` rad)."""
-    g = _g(seed)
-    T = torch.zeros(B, J, 4, 4, dtype=dtype)
-    T[..., :3, :3] = rodrigues(angle * torch.randn(B, J, 3, generator=g, dtype=dtype))
-    T[..., :3, 3] = 0.3 * torch.randn(B, J, 3, generator=g, dtype=dtype)
-    T[..., 3, 3] = 1
-    return T
+from .inputs import candidates as _occ_args, random_transforms as _transforms, random_weights
 
 
 def _weights(B, N, J, seed, sharp=3.0, dtype=torch.float32):
-    return torch.softmax(sharp * torch.randn(B, N, J, generator=_g(seed), dtype=dtype), -1)
+    return random_weights(B, N, J, seed=seed, sharpness=sharp, dtype=dtype)
 
 
 def _points(B, N, seed, dtype=torch.float32):
@@ -146,13 +137,6 @@ def _secant(case, outputs):
 
 # ---------------------------------------------------------------- 05.posed_occupancy
 
-def _occ_args(B, N, I, seed, p_valid=0.6):
-    g = _g(seed)
-    occ = torch.rand(B, N, I, generator=g)
-    valid = torch.rand(B, N, I, generator=g) < p_valid
-    return occ, valid
-
-
 def _occ_cases():
     occ, valid = _occ_args(1, 6, 3, 50)
     valid[0, 0] = False                       # a point without any valid root
@@ -173,19 +157,24 @@ def _occ_hidden():
 
 
 EXERCISES = [
-    Exercise("05.blend_transforms", 1, "blend_transforms", blend_transforms, _blend_cases, _blend_hidden,
+    Exercise(name="05.blend_transforms", points=1, function="blend_transforms", reference=blend_transforms,
+             cases=_blend_cases, hidden_cases=_blend_hidden,
              atol=1e-5, rtol=1e-4,
              description="Per-point blended transforms sum_k w_k B_k, (B, N, 4, 4)."),
-    Exercise("05.backward_lbs", 3, "backward_lbs", backward_lbs, _backward_cases, _backward_hidden,
+    Exercise(name="05.backward_lbs", points=3, function="backward_lbs", reference=backward_lbs,
+             cases=_backward_cases, hidden_cases=_backward_hidden,
              atol=1e-4, rtol=1e-4,
              description="Backward skinning x = (sum_k w_k B_k)^-1 x' of posed points."),
-    Exercise("05.initial_guesses", 2, "initial_guesses", initial_guesses, _init_cases, _init_hidden,
+    Exercise(name="05.initial_guesses", points=2, function="initial_guesses", reference=initial_guesses,
+             cases=_init_cases, hidden_cases=_init_hidden,
              atol=1e-5, rtol=1e-4,
              description="SNARF's starts x_i^0 = B_i^-1 x', one per bone, (B, N, I, 3)."),
-    Exercise("05.broyden_update", 3, "broyden_update", broyden_update, _broyden_cases, _broyden_hidden,
+    Exercise(name="05.broyden_update", points=3, function="broyden_update", reference=broyden_update,
+             cases=_broyden_cases, hidden_cases=_broyden_hidden,
              atol=1e-4, rtol=1e-4, properties=(_secant,),
              description="Broyden's good update of the inverse Jacobian."),
-    Exercise("05.posed_occupancy", 2, "posed_occupancy", posed_occupancy, _occ_cases, _occ_hidden,
+    Exercise(name="05.posed_occupancy", points=2, function="posed_occupancy", reference=posed_occupancy,
+             cases=_occ_cases, hidden_cases=_occ_hidden,
              atol=1e-6, rtol=1e-5,
              description="Posed occupancy: max of the canonical occupancy over valid candidates."),
 ]

@@ -7,7 +7,7 @@ import torch
 from ..rootfind import implicit_correction, implicit_gradient
 from ..skinning import joint_targets, soft_max_occupancy
 from ._core import Case, Exercise, seeded as _g
-from .lecture05 import _occ_args          # the same candidate occupancies as 05.posed_occupancy
+from .inputs import candidates as _occ_args, random_joints as _tree
 
 
 def _jacobians(M, D, seed, dtype=torch.float32):
@@ -86,12 +86,6 @@ def _chain():
     return torch.tensor([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [2.0, 0.0, 0.0]]), torch.tensor([-1, 0, 1])
 
 
-def _tree(J, seed, dtype=torch.float32):
-    g = _g(seed)
-    parents = torch.tensor([-1] + [int(torch.randint(0, k, (), generator=g)) for k in range(1, J)])
-    return torch.randn(J, 3, generator=g, dtype=dtype), parents
-
-
 def _joints_cases():
     return [
         Case("chain of 3", _chain(), note="parents (-1, 0, 1): 3 + 2 samples"),
@@ -129,16 +123,20 @@ def _softmax_hidden():
 
 
 EXERCISES = [
-    Exercise("06.implicit_gradient", 2, "implicit_gradient", implicit_gradient, _ig_cases, _ig_hidden,
+    Exercise(name="06.implicit_gradient", points=2, function="implicit_gradient", reference=implicit_gradient,
+             cases=_ig_cases, hidden_cases=_ig_hidden,
              atol=1e-5, rtol=1e-4,
              description="The implicit function theorem dx*/dsigma = -(dg/dx*)^-1 dg/dsigma, batched."),
-    Exercise("06.implicit_correction", 3, "implicit_correction", implicit_correction, _correction_cases,
-             _correction_hidden, atol=1e-6, rtol=1e-5, properties=(_equals_x_star,),
+    Exercise(name="06.implicit_correction", points=3, function="implicit_correction", reference=implicit_correction,
+             cases=_correction_cases,
+             hidden_cases=_correction_hidden, atol=1e-6, rtol=1e-5, properties=(_equals_x_star,),
              description="SNARF's correction x = x* - sg[J^-1] (g - sg[g]): value x*, gradient -J^-1 dg."),
-    Exercise("06.joint_targets", 2, "joint_targets", joint_targets, _joints_cases, _joints_hidden,
+    Exercise(name="06.joint_targets", points=2, function="joint_targets", reference=joint_targets,
+             cases=_joints_cases, hidden_cases=_joints_hidden,
              atol=1e-6, rtol=1e-6,
              description="SNARF's joint-loss samples: joint positions and their one-hot target weights."),
-    Exercise("06.soft_max_occupancy", 2, "soft_max_occupancy", soft_max_occupancy, _softmax_cases,
-             _softmax_hidden, atol=1e-5, rtol=1e-4,
+    Exercise(name="06.soft_max_occupancy", points=2, function="soft_max_occupancy", reference=soft_max_occupancy,
+             cases=_softmax_cases,
+             hidden_cases=_softmax_hidden, atol=1e-5, rtol=1e-4,
              description="Training-time soft maximum of the candidates' occupancy."),
 ]

@@ -161,15 +161,19 @@ def _p2p_hidden():
 
 
 EXERCISES = [
-    Exercise("08.barycentric_lookup", 2, "barycentric_lookup", barycentric_lookup, _lookup_cases,
-             _lookup_hidden, atol=1e-5, rtol=1e-4,
+    Exercise(name="08.barycentric_lookup", points=2, function="barycentric_lookup", reference=barycentric_lookup,
+             cases=_lookup_cases,
+             hidden_cases=_lookup_hidden, atol=1e-5, rtol=1e-4,
              description="Values at surface points from per-vertex values: the posmap texel lookup."),
-    Exercise("08.scale_frames", 2, "scale_frames", scale_frames, _frames_cases, _frames_hidden,
+    Exercise(name="08.scale_frames", points=2, function="scale_frames", reference=scale_frames,
+             cases=_frames_cases, hidden_cases=_frames_hidden,
              atol=1e-4, rtol=1e-3, properties=(_are_rotations,),
              description="SCALE's local frame [t, n x t, n] of the triangle under each point."),
-    Exercise("08.local_to_world", 2, "local_to_world", local_to_world, _l2w_cases, _l2w_hidden,
+    Exercise(name="08.local_to_world", points=2, function="local_to_world", reference=local_to_world,
+             cases=_l2w_cases, hidden_cases=_l2w_hidden,
              atol=1e-5, rtol=1e-4, description="x_i = T_i r_i + p_i for batches of points."),
-    Exercise("08.point_to_plane", 2, "point_to_plane", point_to_plane, _p2p_cases, _p2p_hidden,
+    Exercise(name="08.point_to_plane", points=2, function="point_to_plane", reference=point_to_plane,
+             cases=_p2p_cases, hidden_cases=_p2p_hidden,
              atol=1e-5, rtol=1e-4,
              description="mean_i ((x_i - y_j(i)) . n_j(i))^2 with the nearest indices given."),
 ]

@@ -49,10 +49,10 @@ def encode(value, arrays: list):
     if isinstance(value, np.generic):
         return value.item()
     if isinstance(value, np.ndarray):
-        arrays.append(np.ascontiguousarray(value))
+        arrays.append(_contiguous(value))
         return {"A": len(arrays) - 1}
     if type(value).__module__.startswith("torch") and hasattr(value, "detach"):
-        arrays.append(np.ascontiguousarray(value.detach().cpu().numpy()))
+        arrays.append(_contiguous(value.detach().cpu().numpy()))
         return {"T": len(arrays) - 1}
     if isinstance(value, list):
         return {"L": [encode(v, arrays) for v in value]}
@@ -61,6 +61,15 @@ def encode(value, arrays: list):
     if isinstance(value, dict):
         return {"D": {str(k): encode(v, arrays) for k, v in value.items()}}
     raise TypeError(f"cannot send a {type(value).__name__} to the sandbox")
+
+
+def _contiguous(a: np.ndarray) -> np.ndarray:
+    """A C-contiguous copy of ``a`` with its shape kept.
+
+    (``np.ascontiguousarray`` turns a 0-d array into shape (1,), which made
+    every scalar output fail "wrong shape: expected (), got (1,)".)
+    """
+    return np.array(a, copy=True, order="C")
 
 
 def decode(tree, arrays: list, torch=None):
