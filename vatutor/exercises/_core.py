@@ -22,7 +22,8 @@ import torch
 __all__ = [
     "Case", "Exercise", "CaseResult", "Verdict", "Report",
     "run_case", "judge", "check", "get", "all_exercises", "to_arrays",
-    "register", "load_spec", "use",
+    "register", "load_spec", "use", "describe_exception", "set_check_hook", "case_points",
+    "score", "is_reference",
 ]
 
 
@@ -35,12 +36,16 @@ class Case:
         compared with the reference's (the loss is a fixed random weighting
         of all outputs).
     note: a short description shown to the student, e.g. "batch of 4, 24 joints".
+    weight: this case's share of the exercise's points (partial credit): the
+        exercise's points are split over all its cases, visible and hidden,
+        in proportion to their weights (default 1 each).
     """
     name: str
     args: tuple = ()
     kwargs: dict = dataclasses.field(default_factory=dict)
     grad_args: tuple = ()
     note: str = ""
+    weight: float = 1.0
 
 
 @dataclasses.dataclass
@@ -56,6 +61,15 @@ class Exercise:
     properties: extra checks ``(case, outputs) -> message or None`` run on
         the student's outputs (e.g. "rows of R are orthonormal").
     time_limit: seconds one case may take in the grader.
+    inputs: names of the function's parameters, used in feedback ("gradient
+        w.r.t. transforms"); default: the reference's signature.
+    outputs: names of the outputs, used in feedback ("output posed_joints");
+        default: "output 1", "output 2", ...
+    show_hidden: feedback on hidden cases may print expected values (default
+        False: a failing hidden case says what is wrong, not what is expected).
+
+    Pass every field by keyword; fields after ``cases`` have defaults, so
+    specs written for older versions keep working.
     """
     name: str
     points: float
@@ -68,6 +82,20 @@ class Exercise:
     properties: Sequence[Callable] = ()
     time_limit: float = 10.0
     description: str = ""
+    inputs: Sequence[str] = ()
+    outputs: Sequence[str] = ()
+    show_hidden: bool = False
+
+    def input_names(self) -> list:
+        """Parameter names of the exercise function (for messages)."""
+        if self.inputs:
+            return list(self.inputs)
+        import inspect
+        try:
+            return [p.name for p in inspect.signature(self.reference).parameters.values()
+                    if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
+        except (TypeError, ValueError):
+            return []
 
     def all_cases(self, hidden: bool = True) -> list:
         cases = list(self.cases())
@@ -109,6 +137,7 @@ class Report:
     verdicts: list
     points: float
     max_points: float
+    notes: list = dataclasses.field(default_factory=list)
 
     @property
     def passed(self) -> bool:
@@ -122,11 +151,12 @@ class Report:
         n_ok = sum(v.passed for v in self.verdicts)
         head = "PASSED" if self.passed else "NOT YET"
         lines.append(f"{self.exercise}: {head}  ({n_ok}/{len(self.verdicts)} cases, "
-                     f"{self.points:g}/{self.max_points:g} points)")
+                     f"{_pts(self.points)}/{_pts(self.max_points)} points)")
         for v in self.verdicts:
             mark = "ok  " if v.passed else "FAIL"
             note = f" [{v.note}]" if v.note else ""
             lines.append(f"  {mark} {v.case}{note}" + ("" if v.passed else f": {v.message}"))
+        lines += [f"  note: {n}" for n in self.notes]
         return "\n".join(lines)
 
     def __repr__(self) -> str:
@@ -140,12 +170,18 @@ class Report:
             f"{' <i>' + html.escape(v.note) + '</i>' if v.note else ''}"
             f"{'' if v.passed else ': ' + html.escape(v.message)}</li>"
             for v in self.verdicts)
+        rows += "".join(f"<li><i>{html.escape(n)}</i></li>" for n in self.notes)
         n_ok = sum(v.passed for v in self.verdicts)
         return (f"<div style='border-left:4px solid {color};padding-left:8px'>"
                 f"<b style='color:{color}'>{html.escape(self.exercise)}: "
                 f"{'passed' if self.passed else 'not yet'}</b> "
-                f"({n_ok}/{len(self.verdicts)} cases, {self.points:g}/{self.max_points:g} points)"
+                f"({n_ok}/{len(self.verdicts)} cases, {_pts(self.points)}/{_pts(self.max_points)} points)"
                 f"<ul style='margin:2px 0'>{rows}</ul></div>")
+
+
+def _pts(x: float) -> str:
+    """Points as shown to people: at most two decimals."""
+    return f"{round(float(x), 2):g}"
 
 
 def seeded(seed: int) -> torch.Generator:
@@ -221,7 +257,7 @@ def run_case(fn: Callable, case: Case) -> CaseResult:
                           "(the function still raises NotImplementedError)",
                           seconds=time.perf_counter() - t0)
     except (Exception, SystemExit) as e:  # noqa: BLE001 - any student error is a verdict
-        return CaseResult(error="exception", message=_describe_exception(e),
+        return CaseResult(error="exception", message=describe_exception(e),
                           seconds=time.perf_counter() - t0)
     seconds = time.perf_counter() - t0
     try:
@@ -253,7 +289,9 @@ def _gradients(value, args, grad_args):
     return [None if g is None else g.detach().numpy().copy() for g in grads], ""
 
 
-def _describe_exception(e: BaseException) -> str:
+def describe_exception(e: BaseException) -> str:
+    """``"TypeError: ... (line 3: return x @ y)"``: an exception in a student's
+    function, with the innermost line of the student's own code."""
     import os
     tb = traceback.extract_tb(e.__traceback__)
     where = ""
@@ -269,10 +307,34 @@ def _describe_exception(e: BaseException) -> str:
     return f"{type(e).__name__}: {e}{where}"
 
 
+_describe_exception = describe_exception   # the old private name
+
+
 # ---------------------------------------------------------------- judging
 
-def judge(exercise: Exercise, case: Case, got: CaseResult, expected: CaseResult) -> Verdict:
-    """Compare a student's result with the reference's, in plain words."""
+# The smallest tolerances a dtype allows: float32 carries about 7 digits, so
+# a spec's float64-tight tolerances are loosened when the student (or the
+# reference) computes in float32, which the instructions allow.
+_DTYPE_TOL = {np.dtype(np.float16): (1e-3, 1e-2), np.dtype(np.float32): (1e-6, 1e-5)}
+
+
+def tolerances(expected: np.ndarray, got: np.ndarray, atol: float, rtol: float):
+    """(atol, rtol) for comparing ``got`` with ``expected``: the spec's, but never
+    tighter than the precision of the less precise of the two dtypes."""
+    for a in (expected, got):
+        floor = _DTYPE_TOL.get(a.dtype)
+        if floor:
+            atol, rtol = max(atol, floor[0]), max(rtol, floor[1])
+    return atol, rtol
+
+
+def judge(exercise: Exercise, case: Case, got: CaseResult, expected: CaseResult,
+          hidden: bool = False) -> Verdict:
+    """Compare a student's result with the reference's, in plain words.
+
+    hidden: the case is hidden; unless ``exercise.show_hidden``, the message
+        says what is wrong without printing expected values.
+    """
     v = lambda ok, msg="": Verdict(case.name, ok, msg, case.note)  # noqa: E731
     if expected.error:
         return v(False, f"internal error in the reference: {expected.message}")
@@ -283,13 +345,16 @@ def judge(exercise: Exercise, case: Case, got: CaseResult, expected: CaseResult)
     if exercise.time_limit and got.seconds > exercise.time_limit:
         return v(False, f"too slow: took {got.seconds:.2f} s, the limit is "
                         f"{exercise.time_limit:g} s")
-    msg = compare_outputs(expected.outputs, got.outputs, exercise.atol, exercise.rtol)
+    reveal = exercise.show_hidden or not hidden
+    msg = compare_outputs(expected.outputs, got.outputs, exercise.atol, exercise.rtol,
+                          names=exercise.outputs, reveal=reveal)
     if msg:
         return v(False, msg)
     if got.error == "not_differentiable":
         return v(False, got.message)
     if case.grad_args:
-        msg = compare_grads(expected.grads, got.grads, case, exercise.atol, exercise.rtol)
+        msg = compare_grads(expected.grads, got.grads, case, exercise.atol, exercise.rtol,
+                            names=exercise.input_names(), reveal=reveal)
         if msg:
             return v(False, msg)
     for prop in exercise.properties:
@@ -299,12 +364,33 @@ def judge(exercise: Exercise, case: Case, got: CaseResult, expected: CaseResult)
     return v(True)
 
 
-def compare_outputs(expected: list, got: list, atol: float, rtol: float) -> str:
-    """'' when ``got`` matches ``expected``, else what is wrong."""
+def _digits(e: float, g: float) -> tuple:
+    """``e`` and ``g`` printed with enough significant digits to tell them apart."""
+    for d in (6, 9, 12, 17):
+        a, b = f"{e:.{d}g}", f"{g:.{d}g}"
+        if a != b:
+            return a, b
+    return a, b
+
+
+def _output_label(k: int, n: int, names) -> str:
+    if names and k < len(names):
+        return f"output {names[k]}: "
+    return f"output {k + 1} of {n}: " if n > 1 else ""
+
+
+def compare_outputs(expected: list, got: list, atol: float, rtol: float, names=(),
+                    reveal: bool = True) -> str:
+    """'' when ``got`` matches ``expected``, else what is wrong.
+
+    Tolerances are those of np.allclose, floored by the dtypes' precision
+    (see :func:`tolerances`). names: output names for the messages; reveal:
+    False to leave expected values out of the message (hidden cases).
+    """
     if len(expected) != len(got):
         return f"expected {len(expected)} output(s), got {len(got)}"
     for k, (e, g) in enumerate(zip(expected, got)):
-        which = f"output {k}: " if len(expected) > 1 else ""
+        which = _output_label(k, len(expected), names)
         if e.shape != g.shape:
             return f"{which}wrong shape: expected {tuple(e.shape)}, got {tuple(g.shape)}"
         if _kind(e) != _kind(g):
@@ -313,35 +399,44 @@ def compare_outputs(expected: list, got: list, atol: float, rtol: float) -> str:
             bad = np.argwhere(e != g)
             if len(bad):
                 i = tuple(int(x) for x in bad[0])
-                return (f"{which}{len(bad)} of {e.size} entries differ, first at index {i}: "
-                        f"expected {e[i]}, got {g[i]}")
+                shown = f": expected {e[i]}, got {g[i]}" if reveal else f": got {g[i]}"
+                return f"{which}{len(bad)} of {e.size} entries differ, first at index {i}{shown}"
             continue
         e64, g64 = e.astype(np.float64), g.astype(np.float64)
         nan = ~np.isfinite(g64) & np.isfinite(e64)
         if nan.any():
             i = tuple(int(x) for x in np.argwhere(nan)[0])
             return f"{which}{int(nan.sum())} NaN/inf value(s), first at index {i}"
-        err = np.abs(e64 - g64)
-        bad = err > atol + rtol * np.abs(e64)
+        a, r = tolerances(e, g, atol, rtol)
+        with np.errstate(invalid="ignore"):
+            err = np.array(np.abs(e64 - g64), dtype=np.float64)
+            err[np.isnan(err) & (np.isnan(e64) == np.isnan(g64))] = 0.0   # NaN where NaN is expected
+            err[np.isinf(e64) & (e64 == g64)] = 0.0
+        bad = err > a + r * np.abs(np.nan_to_num(e64))
         if bad.any():
-            i = np.unravel_index(np.argmax(err), err.shape)
+            i = np.unravel_index(np.argmax(np.where(bad, err, -1)), err.shape)
             i = tuple(int(x) for x in i)
+            ev, gv = _digits(e64[i], g64[i])
+            shown = f" (expected {ev}, got {gv})" if reveal else f" (got {gv})"
+            where = f" at index {i}" if e.ndim else ""
             return (f"{which}wrong values in {int(bad.sum())} of {e.size} entries; largest error "
-                    f"{err[i]:.3g} at index {i} (expected {e64[i]:.6g}, got {g64[i]:.6g})")
+                    f"{err[i]:.3g}{where}{shown}")
     return ""
 
 
-def compare_grads(expected: list, got: list | None, case: Case, atol: float, rtol: float) -> str:
+def compare_grads(expected: list, got: list | None, case: Case, atol: float, rtol: float,
+                  names=(), reveal: bool = True) -> str:
     if got is None:
         return "no gradient could be computed"
     for i, e, g in zip(case.grad_args, expected, got):
         if e is None:
             continue
+        label = names[i] if i < len(names) else f"argument {i + 1}"
         if g is None:
-            return f"wrong gradient: the output does not depend on argument {i}"
-        msg = compare_outputs([e], [g], max(atol, 1e-5) * 10, max(rtol, 1e-4) * 10)
+            return f"wrong gradient: the output does not depend on {label}"
+        msg = compare_outputs([e], [g], max(atol, 1e-5) * 10, max(rtol, 1e-4) * 10, reveal=reveal)
         if msg:
-            return f"wrong gradient w.r.t. argument {i}: {msg}"
+            return f"wrong gradient w.r.t. {label}: {msg}"
     return ""
 
 
@@ -353,6 +448,50 @@ def _kind(a: np.ndarray) -> str:
     if np.issubdtype(a.dtype, np.floating):
         return "float"
     return str(a.dtype)
+
+
+# ---------------------------------------------------------------- points
+
+def case_points(exercise: Exercise, cases: list) -> list:
+    """Points of each case: the exercise's points split by the cases' weights.
+
+    ``cases`` must be all the cases (visible and hidden) the grade is made of.
+    """
+    weights = [max(float(getattr(c, "weight", 1.0)), 0.0) for c in cases]
+    total = sum(weights)
+    if total <= 0:
+        return [0.0 for _ in cases]
+    return [exercise.points * w / total for w in weights]
+
+
+def score(exercise: Exercise, points: list, verdicts: list, all_or_nothing: bool = False,
+          reference: bool = False) -> float:
+    """Points earned: the sum of the passed cases' points (``points`` from
+    :func:`case_points`; a case without a verdict counts as failed), or with
+    ``all_or_nothing`` the exercise's points only when every case passed.
+    Calling (or being) the library's reference scores 0."""
+    if reference:
+        return 0.0
+    passed = [i < len(verdicts) and verdicts[i].passed for i in range(len(points))]
+    if all_or_nothing:
+        return float(exercise.points) if points and all(passed) else 0.0
+    return round(sum(p for p, ok in zip(points, passed) if ok), 4)
+
+
+def is_reference(fn: Callable, exercise: Exercise) -> bool:
+    """True when ``fn`` is (or wraps) the library's reference for ``exercise``."""
+    import functools
+    ref = exercise.reference
+    seen = 0
+    while fn is not None and seen < 10:
+        if fn is ref:
+            return True
+        code = getattr(fn, "__code__", None)
+        if code is not None and code is getattr(ref, "__code__", None):
+            return True
+        fn = fn.func if isinstance(fn, functools.partial) else getattr(fn, "__wrapped__", None)
+        seen += 1
+    return False
 
 
 # ---------------------------------------------------------------- registry
@@ -445,15 +584,45 @@ class CheckFailed(AssertionError):
     """Raised by check() only in strict mode (``VATUTOR_STRICT_CHECKS=1``)."""
 
 
-def check(name: str, fn: Callable, *, quiet: bool = False) -> Report:
+_CHECK_HOOK = None   # set_check_hook(): replaces check() (the grading sandbox uses it)
+_HIDDEN_WEIGHTS: dict = {}   # exercise name -> total weight of its hidden cases
+
+
+def set_check_hook(hook: Callable | None) -> None:
+    """Make every later :func:`check` call ``hook(name, fn, quiet=...)`` instead.
+
+    The grading sandbox sets a hook that does nothing, so ``check()`` lines
+    inside graded cells neither print nor cost time; ``None`` restores check().
+    """
+    global _CHECK_HOOK
+    _CHECK_HOOK = hook
+
+
+def _hidden_weight(exercise: Exercise) -> float:
+    if exercise.name not in _HIDDEN_WEIGHTS:
+        try:
+            hidden = exercise.hidden_cases() if exercise.hidden_cases is not None else []
+            _HIDDEN_WEIGHTS[exercise.name] = sum(max(float(c.weight), 0.0) for c in hidden)
+        except Exception:  # noqa: BLE001 - only the points shown depend on it
+            _HIDDEN_WEIGHTS[exercise.name] = 0.0
+    return _HIDDEN_WEIGHTS[exercise.name]
+
+
+def check(name: str, fn: Callable, *, quiet: bool = False, all_or_nothing: bool = False) -> Report:
     """Run the visible cases of exercise ``name`` on ``fn`` and show a report.
 
     Never raises: an unknown name, a missing function or any error inside
     ``fn`` becomes a line of the report. Returns the :class:`Report`
-    (truthy when all cases pass). Only with the environment variable
+    (truthy when all cases pass). Points are those the grader gives for the
+    visible cases (each case carries its share of the exercise's points); the
+    hidden cases, run only by the grader, carry the rest. Handed the
+    library's own reference, the cases pass but the report says that it
+    would score 0 when graded. Only with the environment variable
     ``VATUTOR_STRICT_CHECKS=1`` (used when lectures run with the reference
     solutions) does a failing check raise :class:`CheckFailed`.
     """
+    if _CHECK_HOOK is not None:
+        return _CHECK_HOOK(name, fn, quiet=quiet)
     try:
         exercise = get(name)
     except KeyError as e:
@@ -476,7 +645,27 @@ def check(name: str, fn: Callable, *, quiet: bool = False) -> Report:
         if got.error == "not_implemented":
             break  # one line is enough
     ok = bool(verdicts) and all(v.passed for v in verdicts)
-    report = Report(name, verdicts, exercise.points if ok else 0.0, exercise.points)
+    hidden = _hidden_weight(exercise)
+    visible = sum(max(float(c.weight), 0.0) for c in cases)
+    share = exercise.points * visible / (visible + hidden) if visible + hidden > 0 else 0.0
+    points = case_points(exercise, list(cases)) if cases else []
+    if hidden and points:
+        points = [p * share / sum(points) for p in points] if sum(points) else points
+    reference = is_reference(fn, exercise)
+    got_points = 0.0 if reference else (
+        (share if ok else 0.0) if all_or_nothing else score(exercise, points, verdicts))
+    notes = []
+    if reference:
+        ref = exercise.reference
+        notes.append(f"this is the library's own reference ({getattr(ref, '__module__', '?')}."
+                     f"{getattr(ref, '__name__', '?')}): it passes here but would score 0 "
+                     f"when graded; write the function yourself")
+    elif hidden:
+        notes.append(f"these visible cases are worth {_pts(share)} of the {_pts(exercise.points)} "
+                     f"points; the grader also runs hidden cases worth "
+                     f"{_pts(exercise.points - share)} (only the exercise cell and the notebook's "
+                     f"imports, definitions and constants are graded)")
+    report = Report(name, verdicts, round(got_points, 4), exercise.points, notes)
     _LAST_CHECK[name] = (fn, ok)
     return _show(report, quiet)
 
@@ -503,7 +692,7 @@ def use(fn: Callable, name: str, *, quiet: bool = False) -> Callable:
             print(f"use: {e.args[0]}; keeping the function as it is")
         return fn
     label = exercise.function
-    if fn is exercise.reference:
+    if is_reference(fn, exercise):
         passed = True
     elif _LAST_CHECK.get(name, (None, False))[0] is fn:
         passed = _LAST_CHECK[name][1]
@@ -542,7 +731,8 @@ class _Silent(Report):
     """A report already displayed: repr stays empty so it is not shown twice."""
 
     def __init__(self, report: Report):
-        super().__init__(report.exercise, report.verdicts, report.points, report.max_points)
+        super().__init__(report.exercise, report.verdicts, report.points, report.max_points,
+                         report.notes)
 
     def _ipython_display_(self) -> None:
         pass

@@ -6,8 +6,10 @@ An exercise cell starts with a heading comment::
     def lbs(points, weights, transforms):
         raise NotImplementedError
 
-The heading is the first non-blank line of a code cell; the points are
-optional in the heading (the spec's points are what count).
+The heading may be on any line of a code cell (a ``%%time`` line or a
+comment may come first), but must be a line of its own starting with
+``#``; the first heading of a cell counts. The points are optional in the
+heading (the spec's points are what count).
 """
 from __future__ import annotations
 
@@ -33,10 +35,11 @@ def cell_source(cell) -> str:
 
 
 def exercise_heading(source: str):
-    """The regex match of an exercise heading on the first non-blank line, or None."""
+    """The regex match of the first exercise heading line of ``source``, or None."""
     for line in source.splitlines():
-        if line.strip():
-            return HEADING.match(line)
+        m = HEADING.match(line)
+        if m:
+            return m
     return None
 
 

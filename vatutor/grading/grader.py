@@ -10,9 +10,14 @@ only the exercise being run loses its points; a fresh sandbox is started
 for the rest (a cell whose *top-level* code hung or crashed is left out of
 the fresh one).
 
-Scoring is all-or-nothing per exercise, like ``check()``: the spec's points
-when every visible and hidden case passes, else 0. Calling the library's
-own reference for the exercise scores 0 whatever the outputs.
+Scoring is per case (partial credit), like ``check()``: each visible and
+hidden case carries its share of the exercise's points (the cases'
+``weight``); ``all_or_nothing=True`` gives the points only when every case
+passes. Calling the library's own reference for the exercise scores 0
+whatever the outputs. Before the exercise cells, the sandbox runs the
+notebook's imports and its top-level definitions (``def``, ``class``,
+call-free assignments) from the other cells, so helpers work as in the
+notebook.
 """
 from __future__ import annotations
 
@@ -36,6 +41,7 @@ class ExerciseResult:
     max_points: float
     feedback: str
     verdicts: list = dataclasses.field(default_factory=list)
+    cases: list = dataclasses.field(default_factory=list)   # per-case dicts (feedback pages)
 
     @property
     def passed(self) -> bool:
@@ -48,6 +54,7 @@ class SubmissionResult:
     exercises: dict                      # name -> ExerciseResult, in grading order
     notes: list = dataclasses.field(default_factory=list)
     seconds: float = 0.0
+    submission: object = None            # the Submission graded (paths, time, LMS ids)
 
     @property
     def total(self) -> float:
@@ -58,11 +65,10 @@ class SubmissionResult:
         return sum(r.max_points for r in self.exercises.values())
 
     def as_json(self) -> dict:
-        out = {n: {"points": r.points, "max": r.max_points, "feedback": r.feedback}
-               for n, r in self.exercises.items()}
-        if self.notes:
-            out[INTERNAL] = {"points": self.total, "max": self.max_points,
-                             "feedback": "\n".join(self.notes)}
+        out = {n: {"points": r.points, "max": r.max_points, "feedback": r.feedback,
+                   "cases": r.cases} for n, r in self.exercises.items()}
+        if self.notes:   # no points here: summing the entries gives the total
+            out[INTERNAL] = {"points": 0, "max": 0, "feedback": "\n".join(self.notes)}
         return out
 
 
@@ -72,12 +78,17 @@ class _Prepared:
     def __init__(self, ex: core.Exercise):
         self.exercise = ex
         self.items = []
-        for case in ex.all_cases(hidden=True):
+        visible = len(ex.cases())
+        self.hidden = []
+        for i, case in enumerate(ex.all_cases(hidden=True)):
+            self.hidden.append(i >= visible)
             arrays = []
             wire = {"name": case.name, "args": channel.encode(tuple(case.args), arrays),
                     "kwargs": channel.encode(dict(case.kwargs), arrays),
                     "grad_args": list(case.grad_args)}
             self.items.append((case, core.run_case(ex.reference, case), wire, arrays))
+        self.points = core.case_points(ex, [it[0] for it in self.items])
+        self.version = spec_version(ex, self.items)
 
 
 class Grader:
@@ -90,8 +101,10 @@ class Grader:
     specs: instructor spec files, loaded in the sandbox too.
     """
 
-    def __init__(self, exercises, *, timeout: float = 60.0, memory_mb: int = 2048, specs=()):
+    def __init__(self, exercises, *, timeout: float = 60.0, memory_mb: int = 2048, specs=(),
+                 all_or_nothing: bool = False):
         self.exercises = list(exercises)
+        self.all_or_nothing = bool(all_or_nothing)
         self.timeout = float(timeout)
         self.memory_mb = int(memory_mb)
         self.specs = list(specs)
@@ -114,6 +127,7 @@ class Grader:
         """Grade ``sub``; never raises for anything the submission does."""
         t0 = time.monotonic()
         result = SubmissionResult(sub.student, {}, notes=list(sub.errors) + list(sub.notes))
+        result.submission = sub
         names = {ex.name for ex in self.exercises}
         for name in sub.exercises:
             if name not in names:
@@ -186,6 +200,20 @@ class Grader:
                 self._fail(result, ex, f"the notebook's import lines did not run: {e.message}")
             pending.clear()
             return False
+        if "<definitions>" not in skip:
+            for where, source in sub.helpers:
+                try:
+                    reply, _ = sandbox.request({"op": "exec", "filename": f"<{where}>",
+                                                "source": source}, timeout=self.timeout)
+                    if not reply.get("ok") and first:
+                        result.notes.append(f"a definition in {where} failed when run: "
+                                            f"{reply.get('message', '')}")
+                except SandboxError as e:
+                    skip["<definitions>"] = e.message
+                    result.notes.append(f"the definitions outside the exercise cells were left "
+                                        f"out: running the one in {where} stopped the grader "
+                                        f"({e.message})")
+                    return True
         for cell in cells:
             if cell.name in skip:
                 continue
@@ -222,7 +250,7 @@ class Grader:
         verdicts = []
         called = died = False
         deadline = time.monotonic() + self.timeout
-        for case, expected, wire, arrays in prepared.items:
+        for k, (case, expected, wire, arrays) in enumerate(prepared.items):
             left = deadline - time.monotonic()
             limit = min(ex.time_limit or self.timeout, left)
             if limit <= 0:
@@ -255,39 +283,119 @@ class Grader:
             if got.error == "exception" and ("MemoryError" in got.message
                                              or "allocate memory" in got.message):
                 got.message += f" (the grader allows {self.memory_mb} MB of memory)"
-            verdicts.append(core.judge(ex, case, got, expected))
+            verdicts.append(core.judge(ex, case, got, expected, hidden=prepared.hidden[k]))
             if died or got.error == "not_implemented" or called:
                 break
+        n_run = len(verdicts)
+        if died and n_run < len(prepared.items):
+            for case, *_ in prepared.items[n_run:]:
+                verdicts.append(core.Verdict(case.name, False, "not run: the sandbox had to be "
+                                             "stopped on an earlier case", case.note))
         if called:
             msg = (f"your function calls the library's own reference for this exercise "
                    f"({getattr(ex.reference, '__module__', '')}."
                    f"{getattr(ex.reference, '__name__', ex.function)}); write it yourself")
             verdicts.append(core.Verdict("reference", False, msg))
-        ok = bool(verdicts) and all(v.passed for v in verdicts) and not called
-        points = ex.points if ok else 0.0
+        points = core.score(ex, prepared.points, verdicts[:len(prepared.points)],
+                            all_or_nothing=self.all_or_nothing, reference=called)
+        if not called and verdicts and verdicts[0].message.startswith("not implemented"):
+            points = 0.0
+        ok = points >= ex.points
+        cases = [{"name": v.case, "note": v.note, "passed": v.passed, "message": v.message,
+                  "points": round(p, 4) if v.passed and not called else 0.0,
+                  "max": round(p, 4), "hidden": h}
+                 for v, p, h in zip(verdicts, prepared.points, prepared.hidden)]
         text = core.Report(ex.name, verdicts, points, ex.points).text()
         import_notes = [n for n in result.notes if n.startswith("import failed")]
         if not ok and import_notes:
             text += "".join(f"\n  note: {n}" for n in import_notes)
-        result.exercises[ex.name] = ExerciseResult(ex.name, points, ex.points, text, verdicts)
+        result.exercises[ex.name] = ExerciseResult(ex.name, points, ex.points, text, verdicts,
+                                                   cases)
         return died
 
 
-def exercises_for(submissions, names=None, lectures=None) -> list:
-    """The exercises to grade: ``names``, all of ``lectures``, else every known
-    exercise named by a heading in any submission (notebook order)."""
-    if names:
-        return [core.get(n) for n in names]
-    if lectures:
-        allx = core.all_exercises()
-        return [ex for ex in allx if ex.name.split(".")[0] in {f"{int(l):02d}" for l in lectures}]
-    seen = []
-    for sub in submissions:
-        for name in sub.exercises:
-            if name not in seen:
-                try:
-                    core.get(name)
-                    seen.append(name)
-                except KeyError:
-                    pass
-    return [core.get(n) for n in seen]
+def spec_version(ex, items) -> str:
+    """A short hash of what an exercise's grade depends on: its points,
+    tolerances, case names, weights and input arrays, and the reference's code."""
+    import hashlib
+    h = hashlib.sha256()
+    ref = getattr(ex.reference, "__code__", None)
+    h.update(repr((ex.name, float(ex.points), ex.atol, ex.rtol, ex.time_limit,
+                   getattr(ref, "co_code", b""), getattr(ref, "co_consts", ()))).encode())
+    for case, _, wire, arrays in items:
+        h.update(repr((case.name, float(case.weight), wire)).encode())
+        for a in arrays:
+            h.update(str(a.dtype).encode() + str(a.shape).encode() + a.tobytes())
+    return h.hexdigest()[:12]
+
+
+def _split(values) -> list:
+    out = []
+    for v in values or ():
+        out += [x.strip() for x in str(v).split(",") if x.strip()]
+    return out
+
+
+def lecture_exercises(lecture) -> list:
+    """Every exercise of lecture ``lecture`` ("3", "03"): the lecture module's and
+    any registered (``--spec``) ones, in order. KeyError if there are none."""
+    try:
+        number = f"{int(str(lecture).strip()):02d}"
+    except ValueError:
+        raise KeyError(f"a lecture is a number like 03, got {lecture}") from None
+    found = {}
+    for ex in core.all_exercises():
+        if ex.name.split(".")[0] == number:
+            found[ex.name] = ex
+    for name, ex in core._REGISTERED.items():
+        if name.split(".")[0] == number:
+            found[name] = ex
+    if not found:
+        raise KeyError(f"lecture {number} has no exercises (no vatutor.exercises.lecture{number} "
+                       f"and no --spec exercise named {number}.*)")
+    return list(found.values())
+
+
+def exercises_for(submissions=(), names=None, lectures=None, specs=(), released=()) -> list:
+    """The exercise set, chosen by the instructor, never by what students submit.
+
+    names: exercise names (also "03.lbs,03.rodrigues"); lectures: lecture
+    numbers (also "03,08"), each giving all its exercises, custom specs
+    included; else the exercises of ``specs`` (lists of Exercise, as
+    returned by load_spec); else those whose cells are in the ``released``
+    notebooks (paths). Raises KeyError (with the reason) for unknown names
+    and when nothing says which exercises to grade.
+    """
+    from .submission import load
+    out = {}
+    for lecture in _split(lectures):
+        for ex in lecture_exercises(lecture):
+            out[ex.name] = ex
+    for name in _split(names):
+        out[name] = core.get(name)
+    if not out:
+        for spec in specs or ():
+            for ex in spec:
+                out[ex.name] = ex
+    if not out:
+        for path in released or ():
+            for name in load("released", [path]).exercises:
+                out[name] = core.get(name)
+    if not out:
+        raise KeyError("say which exercises to grade: --lecture 03, --exercise 03.lbs, "
+                       "--spec my_spec.py or --released release/ (the student notebooks)")
+    return list(out.values())
+
+
+def released_notebooks(paths) -> list:
+    """Notebook files named by ``paths`` (notebooks or folders of them)."""
+    from pathlib import Path
+    out = []
+    for p in map(Path, paths or ()):
+        if p.is_dir():
+            out += sorted(x for x in p.glob("*.ipynb"))
+        elif p.exists():
+            out.append(p)
+        else:
+            raise FileNotFoundError(f"no such released notebook: {p}")
+    return out

@@ -263,9 +263,7 @@ def main(argv) -> None:
         except Exception:  # noqa: BLE001
             continue
         traps[name] = _install_trap(ex, fired)
-    quiet_check = lambda *a, **k: None  # noqa: E731 - check() calls inside cells do nothing
-    import vatutor.exercises as exercises_pkg
-    core.check = exercises_pkg.check = quiet_check
+    core.set_check_hook(lambda *a, **k: None)   # check() calls inside cells do nothing
 
     _set_limits(hello["memory_mb"], hello["cpu_seconds"])
     landlock = _landlock(scratch)
@@ -297,7 +295,7 @@ def main(argv) -> None:
                 exec(compile(src, filename, "exec"), ns)
                 reply({"op": "done", "ok": True})
             except BaseException as e:  # noqa: BLE001
-                reply({"op": "done", "ok": False, "message": core._describe_exception(e)})
+                reply({"op": "done", "ok": False, "message": core.describe_exception(e)})
         elif op == "run":
             fn = ns.get(msg["function"])
             if not callable(fn):

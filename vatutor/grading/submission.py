@@ -1,16 +1,20 @@
 """Reading submissions: which code of a student's notebook is graded.
 
-Only two kinds of code are taken from a notebook: the exercise cells (found
-by their ``# Exercise NN.name`` heading, see
-:func:`vatutor.exercises.notebook.find_exercise_cells`) and the top-level
-``import`` / ``from ... import`` statements of the other code cells. Nothing
-else runs, so a slow demo or a broken plot elsewhere in the notebook cannot
-affect the grade. Everything here only parses (``ast``); student code is
-never executed in this process.
+Three kinds of code are taken from a notebook: the exercise cells (found by
+their ``# Exercise NN.name`` heading line, see
+:func:`vatutor.exercises.notebook.find_exercise_cells`), the top-level
+``import`` statements of the other code cells, and their top-level
+*definitions*: ``def``, ``class`` and assignments whose right-hand side
+calls nothing (``EPS = 1e-6``, ``AXES = (0, 1)``), so a helper function
+written in another cell works in the grader as it did in the notebook.
+Nothing else runs (no calls, no demos, no training). Everything here only
+parses (``ast``); student code is never executed in this process.
 
-A submission is one notebook (student id = file name without ``.ipynb``) or
-one folder of notebooks (student id = folder name; the exercise cells of all
-its notebooks are merged, the last one of a name wins).
+Which files belong to which student is :mod:`.layouts`' business; this
+module turns one student's notebooks into a :class:`Submission`. When two
+of them define the same exercise, the notebook named like the released
+lecture wins over a stray copy (``Untitled.ipynb``), then one whose cell is
+not the untouched stub, then the newest file; the feedback says so.
 """
 from __future__ import annotations
 
@@ -23,6 +27,7 @@ from pathlib import Path
 from vatutor.exercises.notebook import cell_source, find_exercise_cells
 
 _MAGIC = re.compile(r"^\s*[%!]")
+_STUB = re.compile(r"^\s*raise\s+NotImplementedError", re.MULTILINE)
 
 
 @dataclasses.dataclass
@@ -31,6 +36,7 @@ class ExerciseSource:
     source: str
     where: str                  # "alice.ipynb, cell 7"
     syntax_error: str = ""      # a message for the student, if the cell does not parse
+    path: Path | None = None
 
 
 @dataclasses.dataclass
@@ -39,9 +45,13 @@ class Submission:
     student: str
     paths: list
     imports: list = dataclasses.field(default_factory=list)     # statement sources
+    helpers: list = dataclasses.field(default_factory=list)     # (where, source) definitions
     exercises: dict = dataclasses.field(default_factory=dict)   # name -> ExerciseSource
     errors: list = dataclasses.field(default_factory=list)      # unreadable notebooks
     notes: list = dataclasses.field(default_factory=list)       # non-fatal remarks
+    timestamp: float | None = None                              # submission time (epoch s)
+    late_source: str = ""                                       # where the time came from
+    lms: dict = dataclasses.field(default_factory=dict)         # roster / LMS fields
 
     @property
     def unreadable(self) -> bool:
@@ -72,18 +82,44 @@ def read_notebook(path) -> dict:
     return nb
 
 
-def _imports_of(source: str) -> list:
+def _calls_something(node) -> bool:
+    """True if evaluating ``node`` calls anything (lambda bodies are not evaluated)."""
+    stack = [node]
+    while stack:
+        n = stack.pop()
+        if isinstance(n, (ast.Call, ast.Await, ast.Yield, ast.YieldFrom, ast.NamedExpr)):
+            return True
+        if isinstance(n, ast.Lambda):
+            stack.extend(n.args.defaults + [d for d in n.args.kw_defaults if d is not None])
+            continue
+        stack.extend(ast.iter_child_nodes(n))
+    return False
+
+
+def _definitions(source: str):
+    """(imports, definitions) of one non-exercise cell: statement sources, in order."""
+    clean = strip_magics(source)
     try:
-        tree = ast.parse(strip_magics(source))
+        tree = ast.parse(clean)
     except SyntaxError:
-        return []
-    out = []
+        return [], []
+    imports, defs = [], []
     for node in tree.body:
+        seg = ast.get_source_segment(clean, node, padded=True) or ""
         if isinstance(node, (ast.Import, ast.ImportFrom)):
-            if isinstance(node, ast.ImportFrom) and node.module == "__future__":
-                continue
-            out.append(ast.get_source_segment(strip_magics(source), node) or "")
-    return [s for s in out if s]
+            if not (isinstance(node, ast.ImportFrom) and node.module == "__future__"):
+                imports.append(seg.strip())
+        elif isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            if node.decorator_list:   # decorators run at definition time: keep their lines
+                first = min(d.lineno for d in node.decorator_list)
+                seg = "\n".join(clean.split("\n")[first - 1:node.end_lineno])
+            defs.append(seg)
+        elif isinstance(node, (ast.Assign, ast.AnnAssign)) and node.value is not None:
+            targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+            if (all(isinstance(t, (ast.Name, ast.Tuple)) for t in targets)
+                    and not _calls_something(node.value)):
+                defs.append(seg.strip())
+    return [s for s in imports if s], [s for s in defs if s.strip()]
 
 
 def _syntax_error(source: str, where: str) -> str:
@@ -96,10 +132,28 @@ def _syntax_error(source: str, where: str) -> str:
     return ""
 
 
-def load(student: str, notebooks) -> Submission:
-    """Parse ``notebooks`` (paths) into the :class:`Submission` of ``student``."""
+def _matches_release(path: Path, exercise: str, released) -> bool:
+    """Is ``path`` named like the released notebook of ``exercise``'s lecture?
+
+    Canvas and Moodle prefixes and a resubmission suffix ``-1`` are allowed.
+    """
+    stem = re.sub(r"-\d+$", "", path.stem)
+    lecture = exercise.split(".", 1)[0]
+    names = [n for n in released if n.split("_", 1)[0] == lecture]
+    if names:
+        return any(stem == n or stem.endswith("_" + n) for n in names)
+    return bool(re.search(rf"(^|_){lecture}_", stem))
+
+
+def load(student: str, notebooks, released=()) -> Submission:
+    """Parse ``notebooks`` (paths) into the :class:`Submission` of ``student``.
+
+    released: stems of the released lecture notebooks ("03_body_models_and_lbs"),
+        to prefer over stray copies when two notebooks define one exercise.
+    """
     sub = Submission(student, [Path(p) for p in notebooks])
-    for path in sub.paths:
+    candidates = {}   # exercise -> [(rank key, ExerciseSource)]
+    for order, path in enumerate(sub.paths):
         try:
             nb = read_notebook(path)
         except (OSError, ValueError) as e:
@@ -110,45 +164,40 @@ def load(student: str, notebooks) -> Submission:
         for i, cell in enumerate(nb["cells"]):
             if (i not in exercise_idx and isinstance(cell, dict)
                     and cell.get("cell_type") == "code"):
-                for stmt in _imports_of(cell_source(cell)):
+                imports, defs = _definitions(cell_source(cell))
+                for stmt in imports:
                     if stmt not in sub.imports:
                         sub.imports.append(stmt)
+                for d in defs:
+                    sub.helpers.append((f"{path.name}, cell {i + 1}", d))
+        try:
+            mtime = path.stat().st_mtime
+        except OSError:
+            mtime = 0.0
         for c in cells:
             where = f"{path.name}, cell {c.index + 1} (Exercise {c.name})"
-            sub.exercises[c.name] = ExerciseSource(
-                c.name, strip_magics(c.source), where, _syntax_error(c.source, where))
-    if not sub.exercises and not sub.errors:
-        sub.notes.append("no exercise cells found: an exercise cell starts with a comment "
-                         "like '# Exercise 03.lbs (3 points)' on its first line")
+            src = ExerciseSource(c.name, strip_magics(c.source), where,
+                                 _syntax_error(c.source, where), path)
+            stub = bool(_STUB.search(c.source))
+            key = (_matches_release(path, c.name, released), not stub, mtime, -order)
+            candidates.setdefault(c.name, []).append((key, src))
+    for name, options in candidates.items():
+        options.sort(key=lambda kv: kv[0], reverse=True)
+        sub.exercises[name] = options[0][1]
+        if len({o[1].path for o in options}) > 1:
+            others = ", ".join(o[1].path.name for o in options[1:])
+            sub.notes.append(f"Exercise {name} is defined in several notebooks; graded the one "
+                             f"in {options[0][1].path.name} (also in: {others})")
+    sub.exercises = dict(sorted(sub.exercises.items()))
+    if not sub.paths:
+        sub.notes.append("no notebook found in the submission")
+    elif not sub.exercises and not sub.errors:
+        sub.notes.append("no exercise cells found: an exercise cell has a comment line "
+                         "like '# Exercise 03.lbs (3 points)'")
     return sub
 
 
-def discover(paths) -> list:
-    """Submissions named by ``paths`` (notebooks or folders), sorted by student id.
-
-    A notebook is one submission. A folder is a class: each notebook directly in
-    it is one submission, and each sub-folder is one submission made of all the
-    notebooks inside it (checkpoint folders are skipped).
-    """
-    found = {}
-
-    def notebooks_in(folder: Path):
-        return sorted(p for p in folder.rglob("*.ipynb")
-                      if not any(part.startswith(".") for part in p.relative_to(folder).parts))
-
-    for p in map(Path, paths):
-        if p.is_dir():
-            for entry in sorted(p.iterdir()):
-                if entry.name.startswith("."):
-                    continue
-                if entry.is_dir():
-                    nbs = notebooks_in(entry)
-                    if nbs:
-                        found.setdefault(entry.name, []).extend(nbs)
-                elif entry.suffix == ".ipynb":
-                    found.setdefault(entry.stem, []).append(entry)
-        elif p.exists():
-            found.setdefault(p.stem if p.suffix == ".ipynb" else p.name, []).append(p)
-        else:
-            raise FileNotFoundError(f"no such submission: {p}")
-    return [load(student, nbs) for student, nbs in sorted(found.items())]
+def discover(paths, **kwargs) -> list:
+    """Submissions named by ``paths``; see :func:`vatutor.grading.layouts.discover`."""
+    from .layouts import discover as _discover
+    return _discover(paths, **kwargs)
