@@ -102,8 +102,9 @@ class Grader:
     """
 
     def __init__(self, exercises, *, timeout: float = 60.0, memory_mb: int = 2048, specs=(),
-                 all_or_nothing: bool = False):
+                 all_or_nothing: bool = False, trap_references: bool = True):
         self.exercises = list(exercises)
+        self.trap_references = bool(trap_references)   # False only to run references themselves
         self.all_or_nothing = bool(all_or_nothing)
         self.timeout = float(timeout)
         self.memory_mb = int(memory_mb)
@@ -173,7 +174,8 @@ class Grader:
         while pending:
             try:
                 sandbox = Sandbox(memory_mb=self.memory_mb, specs=self.specs,
-                                  exercises=[ex.name for ex in self.exercises],
+                                  exercises=[ex.name for ex in self.exercises]
+                                  if self.trap_references else [],
                                   cpu_seconds=int(self.timeout * (len(pending) + 2) + 60)).start()
             except (SandboxError, OSError) as e:
                 for ex in pending:

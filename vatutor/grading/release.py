@@ -2,16 +2,20 @@
 
     vatutor release lectures/03_body_models_and_lbs.ipynb --out release/
 
-In every code cell, each region between ``### BEGIN SOLUTION`` and
-``### END SOLUTION`` (nbgrader's markers, markers included) becomes
-``# YOUR CODE HERE`` and ``raise NotImplementedError()`` at the marker's
-indentation; ``### BEGIN HIDDEN TESTS`` ... ``### END HIDDEN TESTS`` regions are
-removed. Outputs and execution counts are cleared.
+As nbgrader does: in every cell, each region between a ``BEGIN SOLUTION``
+and an ``END SOLUTION`` line (``### BEGIN SOLUTION``, ``## BEGIN SOLUTION``,
+``### BEGIN SOLUTION (hint)`` ..., markers included) becomes ``# YOUR CODE
+HERE`` / ``raise NotImplementedError()`` at the marker's indentation in code
+cells and ``YOUR ANSWER HERE`` in markdown cells; a cell marked as a
+solution only in its metadata (``nbgrader.solution: true``, no markers)
+becomes that stub as a whole; ``BEGIN HIDDEN TESTS`` ... ``END HIDDEN
+TESTS`` regions are removed. Outputs and execution counts are cleared.
 
 Then, like nbgrader's ``validate`` and ``validate --invert``, both versions
 are graded in the sandbox: every exercise must get full points with the
-instructor's solution and zero with the released stub. The exit code is 1
-when any check fails (the student notebook is still written, for a look).
+instructor's solution and zero with the released stub. A notebook that
+fails is not written (so no solution can leak); the exit code is then 1.
+``--out`` may not be the source's folder: sources are never overwritten.
 """
 from __future__ import annotations
 
@@ -19,19 +23,22 @@ import copy
 import json
 import re
 import sys
+import tempfile
 from pathlib import Path
 
-BEGIN = re.compile(r"^(?P<indent>\s*)###\s*BEGIN SOLUTION\s*$")
-END = re.compile(r"^\s*###\s*END SOLUTION\s*$")
-BEGIN_HIDDEN = re.compile(r"^\s*###\s*BEGIN HIDDEN TESTS\s*$")
-END_HIDDEN = re.compile(r"^\s*###\s*END HIDDEN TESTS\s*$")
+BEGIN = re.compile(r"^(?P<indent>\s*)#*\s*BEGIN SOLUTION\b.*$")
+END = re.compile(r"^\s*#*\s*END SOLUTION\b.*$")
+BEGIN_HIDDEN = re.compile(r"^\s*#*\s*BEGIN HIDDEN TESTS\b.*$")
+END_HIDDEN = re.compile(r"^\s*#*\s*END HIDDEN TESTS\b.*$")
+CODE_STUB = ("# YOUR CODE HERE", "raise NotImplementedError()")
+ANSWER_STUB = "YOUR ANSWER HERE"
 
 
 class ReleaseError(ValueError):
     pass
 
 
-def strip_solutions(source: str, where: str = "cell") -> str:
+def strip_solutions(source: str, where: str = "cell", markdown: bool = False) -> str:
     """The student version of one cell's source."""
     out, inside, hidden = [], None, False
     for n, line in enumerate(source.split("\n"), 1):
@@ -39,7 +46,7 @@ def strip_solutions(source: str, where: str = "cell") -> str:
             m = BEGIN.match(line)
             if m:
                 inside = m.group("indent")
-                out += [f"{inside}# YOUR CODE HERE", f"{inside}raise NotImplementedError()"]
+                out += [ANSWER_STUB] if markdown else [f"{inside}{s}" for s in CODE_STUB]
             elif BEGIN_HIDDEN.match(line):
                 hidden = True
             elif END.match(line) or END_HIDDEN.match(line):
@@ -54,10 +61,14 @@ def strip_solutions(source: str, where: str = "cell") -> str:
         elif END_HIDDEN.match(line):
             hidden = False
     if inside is not None:
-        raise ReleaseError(f"{where}: '### BEGIN SOLUTION' has no '### END SOLUTION'")
+        raise ReleaseError(f"{where}: 'BEGIN SOLUTION' has no 'END SOLUTION'")
     if hidden:
-        raise ReleaseError(f"{where}: '### BEGIN HIDDEN TESTS' has no '### END HIDDEN TESTS'")
+        raise ReleaseError(f"{where}: 'BEGIN HIDDEN TESTS' has no 'END HIDDEN TESTS'")
     return "\n".join(out)
+
+
+def _has_markers(src: str) -> bool:
+    return any(BEGIN.match(line) or BEGIN_HIDDEN.match(line) for line in src.split("\n"))
 
 
 def student_version(nb: dict, name: str = "notebook") -> dict:
@@ -66,14 +77,36 @@ def student_version(nb: dict, name: str = "notebook") -> dict:
     for i, cell in enumerate(nb.get("cells", [])):
         src = cell.get("source", "")
         src = "".join(src) if isinstance(src, list) else src
-        if cell.get("cell_type") == "code":
-            cell["source"] = strip_solutions(src, f"{name}, cell {i + 1}")
+        kind = cell.get("cell_type")
+        solution = bool((cell.get("metadata") or {}).get("nbgrader", {}).get("solution"))
+        where = f"{name}, cell {i + 1}"
+        if kind == "code":
+            if solution and not _has_markers(src):
+                cell["source"] = "\n".join(CODE_STUB)
+            else:
+                cell["source"] = strip_solutions(src, where)
             cell["outputs"] = []
             cell["execution_count"] = None
-        elif "### BEGIN SOLUTION" in src:
-            cell["source"] = strip_solutions(src, f"{name}, cell {i + 1}")
+        elif kind == "markdown":
+            if solution and not _has_markers(src):
+                cell["source"] = ANSWER_STUB
+            elif _has_markers(src):
+                cell["source"] = strip_solutions(src, where, markdown=True)
         cell.get("metadata", {}).pop("execution", None)
     return nb
+
+
+def leaks(nb: dict) -> list:
+    """Cells of a released notebook that still hold a solution (1-based indices)."""
+    bad = []
+    for i, cell in enumerate(nb.get("cells", [])):
+        src = cell.get("source", "")
+        src = "".join(src) if isinstance(src, list) else src
+        solution = bool((cell.get("metadata") or {}).get("nbgrader", {}).get("solution"))
+        stubbed = "NotImplementedError" in src or ANSWER_STUB in src
+        if _has_markers(src) or (solution and not stubbed):
+            bad.append(i + 1)
+    return bad
 
 
 def register(subparsers) -> None:
@@ -93,9 +126,14 @@ def run(args) -> int:
     for spec in args.spec:
         core.load_spec(spec)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     problems = 0
     for src in map(Path, args.sources):
+        dest = out / src.name
+        if dest.resolve() == src.resolve() or out.resolve() == src.resolve().parent:
+            print(f"FAIL {src}: --out {out} is the source's own folder; the release would "
+                  f"overwrite the instructor notebook (choose another folder)")
+            problems += 1
+            continue
         try:
             nb = json.loads(src.read_text(encoding="utf-8"))
             student = student_version(nb, src.name)
@@ -103,11 +141,25 @@ def run(args) -> int:
             print(f"FAIL {src}: {e}")
             problems += 1
             continue
-        dest = out / src.name
-        dest.write_text(json.dumps(student, indent=1, ensure_ascii=False) + "\n", encoding="utf-8")
-        print(f"wrote {dest}")
+        text = json.dumps(student, indent=1, ensure_ascii=False) + "\n"
+        leaked = leaks(student)
+        if leaked:
+            print(f"FAIL {src}: cells {', '.join(map(str, leaked))} still hold a solution; "
+                  f"not written")
+            problems += 1
+            continue
         if not args.no_validate:
-            problems += validate(src, dest, specs=args.spec, timeout=args.timeout)
+            with tempfile.TemporaryDirectory() as tmp:
+                trial = Path(tmp) / src.name
+                trial.write_text(text, encoding="utf-8")
+                bad = validate(src, trial, specs=args.spec, timeout=args.timeout)
+            if bad:
+                print(f"not written: {dest} ({bad} problem(s))")
+                problems += bad
+                continue
+        out.mkdir(parents=True, exist_ok=True)
+        dest.write_text(text, encoding="utf-8")
+        print(f"wrote {dest}")
     print("release: OK" if not problems else f"release: {problems} problem(s)")
     return 1 if problems else 0
 
