@@ -20,10 +20,40 @@ def lbs_without_translation(points, weights, transforms):
     return (T[..., :3, :3] @ points[..., None])[..., 0]
 
 
-def test_reference_passes_and_report_is_truthy(capsys):
+def test_the_reference_passes_but_is_told_it_scores_zero(capsys):
     r = check("03.lbs", reference_lbs)
-    assert r and r.points == r.max_points == 3
-    assert "03.lbs: PASSED" in capsys.readouterr().out
+    assert r and r.points == 0 and r.max_points == 3
+    out = capsys.readouterr().out
+    assert "03.lbs: PASSED" in out and "library's own reference" in out and "score 0" in out
+
+
+def test_a_correct_function_gets_the_visible_share_of_the_points():
+    def mine(p, w, t):
+        T = torch.einsum("...nj,...jxy->...nxy", w, t)
+        return (T[..., :3, :3] @ p[..., None])[..., 0] + T[..., :3, 3]
+    r = check("03.lbs", mine, quiet=True)
+    ex = get("03.lbs")
+    n_vis, n_all = len(ex.cases()), len(ex.all_cases())
+    assert r and r.points == pytest.approx(3 * n_vis / n_all, abs=1e-4)
+    assert "hidden cases worth" in r.text()
+
+
+def test_partial_credit_counts_the_passed_cases():
+    # right only where the translations are zero (the first case, identity bones)
+    r = check("03.lbs", lbs_without_translation, quiet=True)
+    ex = get("03.lbs")
+    passed = sum(v.passed for v in r.verdicts)
+    assert 0 < passed < len(r.verdicts)
+    assert r.points == pytest.approx(3 * passed / len(ex.all_cases()), abs=1e-4)
+    assert check("03.lbs", lbs_without_translation, quiet=True, all_or_nothing=True).points == 0
+
+
+def test_float32_results_are_judged_at_float32_precision():
+    from vatutor.implicit import grid_iou
+    r = check("01.grid_iou", lambda a, b: grid_iou(a, b).float(), quiet=True)
+    assert r, r.text()
+    msg = compare_outputs([np.array(0.1234567891)], [np.array(0.1234567)], 1e-9, 1e-9)
+    assert "expected 0.123456789, got 0.1234567" in msg        # enough digits to differ
 
 
 @pytest.mark.parametrize("fn,words", [
@@ -39,7 +69,7 @@ def test_reference_passes_and_report_is_truthy(capsys):
 ])
 def test_failures_are_explained(fn, words, capsys):
     r = check("03.lbs", fn)
-    assert not r and r.points == 0
+    assert not r and r.points < 3 * 4 / 7        # below the visible cases' share
     assert words in messages(r)
     assert "03.lbs: NOT YET" in capsys.readouterr().out
 
@@ -57,7 +87,7 @@ def test_wrong_gradient_is_reported():
     def fn(p, w, t):
         return WrongBackward.apply(reference_lbs(p, w, t))
     r = check("03.lbs", fn, quiet=True)
-    assert "wrong gradient w.r.t. argument 0" in messages(r)
+    assert "wrong gradient w.r.t. points" in messages(r)
 
 
 def test_unknown_names_and_non_functions_never_raise():

@@ -81,3 +81,30 @@ def test_release_writes_stub_and_validates(tmp_path, capsys):
     src = nb["cells"][1]["source"]
     assert "raise NotImplementedError()" in src and "sqrt" not in src and "BEGIN" not in src
     assert all(c["outputs"] == [] and c["execution_count"] is None for c in nb["cells"])
+
+
+def test_release_never_overwrites_and_never_writes_a_failing_notebook(tmp_path, capsys):
+    src = _instructor_notebook(tmp_path / "good.ipynb")
+    before = src.read_text()
+    assert main(["release", str(src), "--out", str(tmp_path), "--spec", str(TOY)]) == 1
+    assert src.read_text() == before and "overwrite" in capsys.readouterr().out
+    bad = _instructor_notebook(tmp_path / "bad.ipynb", solution_ok=False)
+    out = tmp_path / "rel"
+    assert main(["release", str(bad), "--out", str(out), "--spec", str(TOY)]) == 1
+    assert not (out / "bad.ipynb").exists()
+    assert "release: OK" not in capsys.readouterr().out
+
+
+def test_grade_cli_edge_cases(tmp_path, capsys):
+    folder = _class(tmp_path, ["correct"])
+    out = tmp_path / "g.csv"
+    assert main(["grade", str(folder), "--lecture", "77", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "lecture 77 has no exercises" in err and "'" not in err.split("grade: ")[1][:3]
+    assert main(["grade", str(folder), "--spec", str(TOY), "--out", str(tmp_path / "g.json")]) == 2
+    assert main(["grade", str(folder), "--out", str(out)]) == 2        # no exercise set given
+    assert "say which exercises" in capsys.readouterr().err
+    assert main(["grade", str(folder), "--spec", str(TOY), "--lecture", "99,99", "--out",
+                 str(out), "--quiet", "--all-or-nothing"]) == 0
+    book = json.loads(out.with_suffix(".json").read_text())
+    assert sum(e["points"] for e in book["correct"].values()) == 5

@@ -91,3 +91,61 @@ def test_every_lecture_exercise_passes_with_reference_fails_with_stub(ex, toy):
         assert judge(ex, case, run_case(ex.reference, case), expected).passed, case.name
         verdict = judge(ex, case, run_case(stub, case), expected)
         assert not verdict.passed and "not implemented" in verdict.message
+
+
+@pytest.mark.parametrize("value", [
+    np.array(0.5), np.array(3.0, dtype=np.float32), np.zeros((1,)), np.zeros((0, 3)),
+    np.array([True, False]), np.array(True), np.arange(4, dtype=np.int64), np.array(7),
+    np.linspace(0, 1, 5, dtype=np.float64)], ids=lambda a: f"{a.dtype}{a.shape}")
+def test_channel_round_trips_keep_shape_and_dtype(value):
+    import torch
+    for wrap in (lambda a: a, torch.from_numpy):
+        arrays = []
+        tree = channel.encode([wrap(value)], arrays)
+        frame = channel.pack({"v": tree}, arrays)
+        header, back = channel.unpack(frame[channel.HEADER.size:])
+        out = channel.decode(header["v"], back, torch)[0]
+        out = out.numpy() if isinstance(out, torch.Tensor) else out
+        assert out.shape == value.shape and out.dtype == value.dtype
+        assert np.array_equal(out, value)
+
+
+def test_release_handles_nbgrader_variants():
+    code = "def f():\n    ## BEGIN SOLUTION\n    return 1\n    ### END SOLUTION"
+    assert strip_solutions(code) == "def f():\n    # YOUR CODE HERE\n    raise NotImplementedError()"
+    assert "secret" not in strip_solutions("### BEGIN SOLUTION (hint)\nsecret\n### END SOLUTION")
+    md = {"cell_type": "markdown", "metadata": {}, "source": "A\n### BEGIN SOLUTION\nsecret\n### END SOLUTION"}
+    meta = {"cell_type": "code", "metadata": {"nbgrader": {"solution": True}}, "source": "x = 42",
+            "outputs": [], "execution_count": 1}
+    meta_md = {"cell_type": "markdown", "metadata": {"nbgrader": {"solution": True}}, "source": "42"}
+    nb = student_version({"cells": [md, meta, meta_md], "metadata": {}})
+    assert [c["source"] for c in nb["cells"]] == [
+        "A\nYOUR ANSWER HERE", "# YOUR CODE HERE\nraise NotImplementedError()", "YOUR ANSWER HERE"]
+
+
+def _nbgrader_docs():
+    import importlib.util
+    import os
+    docs = os.environ.get("VATUTOR_NBGRADER_DOCS")
+    if not docs:
+        spec = importlib.util.find_spec("nbgrader")
+        if spec is None or not spec.submodule_search_locations:
+            return None
+        docs = Path(list(spec.submodule_search_locations)[0]) / "docs"
+    guide = Path(docs) / "source" / "user_guide"
+    return guide if (guide / "source" / "ps1").is_dir() else None
+
+
+@pytest.mark.skipif(_nbgrader_docs() is None, reason="nbgrader (its example assignment) not "
+                    "installed; set VATUTOR_NBGRADER_DOCS to nbgrader/docs to run")
+def test_release_matches_nbgraders_own_released_ps1():
+    from vatutor.grading.release import leaks
+    guide = _nbgrader_docs()
+    for src in sorted((guide / "source" / "ps1").glob("*.ipynb")):
+        ours = student_version(json.loads(src.read_text()))
+        theirs = json.loads((guide / "release" / "ps1" / src.name).read_text())["cells"]
+        theirs = theirs[len(theirs) - len(ours["cells"]):]   # nbgrader prepends a header
+        assert not leaks(ours)
+        for a, b in zip(ours["cells"], theirs):
+            sa = "".join(a["source"]) if isinstance(a["source"], list) else a["source"]
+            assert sa == "".join(b["source"]), src.name
