@@ -1,13 +1,16 @@
-"""Grading speed: one submission of one lecture, then a class of 30 with --jobs 2.
+"""Grading speed: a class of 200 submissions of lecture 03 with --jobs 2.
 
-    python benchmarks/bench_grading.py
+    python benchmarks/bench_grading.py [--students 200] [--jobs 2]
 
-Targets (2 cores): one submission under 15 s; 30 submissions with two jobs
-under 3 minutes. The submissions are copies of the real lecture 03
-notebook: two in three solved with student-style code
-(tests/grading/lecture03_solutions.py), one in three untouched, so both
-paths are timed.
+Target (2 cores): 200 submissions under 10 minutes of wall time. The
+submissions are copies of the real lecture 03 notebook: two in three
+solved with student-style code (tests/grading/lecture03_solutions.py), one
+in three untouched, so both paths are timed. Prints the wall time, the time
+per submission and the CPU seconds (grader + sandboxes), which are what to
+compare on a shared machine.
 """
+import argparse
+import resource
 import sys
 import tempfile
 import time
@@ -39,33 +42,45 @@ def student_notebook(solved: bool):
     return nb
 
 
-def main():
+def _cpu() -> float:
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--students", type=int, default=200)
+    ap.add_argument("--jobs", type=int, default=2)
+    args = ap.parse_args(argv)
     exercises = [get(name) for name in SOLVED]
+    n = args.students
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
-        for i in range(30):
-            nbformat.write(student_notebook(solved=i % 3 != 2), folder / f"student{i:02d}.ipynb")
-        subs = discover([folder])
+        for i in range(n):
+            nbformat.write(student_notebook(solved=i % 3 != 2), folder / f"student{i:03d}.ipynb")
+        subs = discover([folder], layout="class")
         grader = Grader(exercises)
         t = time.perf_counter()
         grader.prepare()
         prep = time.perf_counter() - t
-        t = time.perf_counter()
+        t, c = time.perf_counter(), _cpu()
         one = grader.grade(subs[0])
-        single = time.perf_counter() - t
+        single, single_cpu = time.perf_counter() - t, _cpu() - c
         assert one.total == one.max_points, [e.feedback for e in one.exercises.values()]
-        t = time.perf_counter()
-        results = grade_all(grader, subs, jobs=2, progress=False)
-        many = time.perf_counter() - t
+        t, c = time.perf_counter(), _cpu()
+        results = grade_all(grader, subs, jobs=args.jobs, progress=False)
+        many, many_cpu = time.perf_counter() - t, _cpu() - c
+    full = sum(r.total == r.max_points for r in results)
+    assert full == sum(i % 3 != 2 for i in range(n)), f"{full} full-point submissions"
     print(table(results[:4], exercises))
     print(f"\nlecture 03 exercises: {', '.join(ex.name for ex in exercises)}")
     print(f"references + cases prepared once: {prep:.2f} s")
-    print(f"one submission:               {single:.2f} s  (target < 15 s)")
-    print(f"30 submissions, --jobs 2:     {many:.1f} s  (target < 180 s; "
-          f"{many / 30:.2f} s per submission)")
-    ok = single < 15 and many < 180
-    if not ok:
-        print("!! OVER TARGET")
+    print(f"one submission:               {single:.2f} s wall, {single_cpu:.2f} s CPU")
+    print(f"{n} submissions, --jobs {args.jobs}:   {many:.1f} s wall ({many / n:.2f} s per "
+          f"submission), {many_cpu:.0f} s CPU ({many_cpu / n:.2f} s per submission)")
+    ok = many * 200 / n < 600
+    print("target (200 in < 600 s, scaled): " + ("met" if ok else "!! OVER TARGET"))
     return 0 if ok else 1
 
 
