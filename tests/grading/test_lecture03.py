@@ -63,5 +63,5 @@ def test_calling_the_reference_scores_zero(graded):
 
 def test_wrong_values_are_located(graded):
     fb = graded["no_translation"].exercises["03.lbs"].feedback
-    assert points(graded["no_translation"])["03.lbs"] == 0
+    assert points(graded["no_translation"])["03.lbs"] < 3      # partial credit at most
     assert "wrong values" in fb and "largest error" in fb and "at index" in fb

@@ -429,9 +429,12 @@ def compare_grads(expected: list, got: list | None, case: Case, atol: float, rto
     if got is None:
         return "no gradient could be computed"
     for i, e, g in zip(case.grad_args, expected, got):
-        if e is None:
-            continue
         label = names[i] if i < len(names) else f"argument {i + 1}"
+        if e is None:
+            if g is not None and np.any(g != 0):
+                return (f"wrong gradient: the output must not depend on {label} (no gradient "
+                        f"may flow into it; detach it)")
+            continue
         if g is None:
             return f"wrong gradient: the output does not depend on {label}"
         msg = compare_outputs([e], [g], max(atol, 1e-5) * 10, max(rtol, 1e-4) * 10, reveal=reveal)

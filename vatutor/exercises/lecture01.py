@@ -67,6 +67,10 @@ def _proj_cases():
              note="a learned UDF's gradient is not of unit length: divide by |grad u|"),
         Case("batched", (torch.randn(2, 30, 3, generator=g), torch.rand(2, 30, generator=g),
                          torch.randn(2, 30, 3, generator=g)), note="points (2, 30, 3)"),
+        Case("a zero gradient", (torch.randn(4, 3, generator=g), torch.rand(4, generator=g),
+                                 torch.cat([torch.zeros(1, 3), torch.randn(3, 3, generator=g)])),
+             grad_args=(0, 1, 2), note="grad u = 0 at the first point: it stays put, no NaN values "
+                                       "or gradients"),
     ]
 
 
@@ -139,6 +143,10 @@ def _iou_cases():
              note="(3, 8, 8, 8): one IoU per grid, shape (3,)"),
         Case("probabilities", (torch.rand(10, 10, 10, generator=_g(13)), torch.rand(10, 10, 10, generator=_g(14))),
              note="float grids are occupied where >= 0.5"),
+        Case("exactly 0.5", (torch.full((4, 4, 4), 0.5), (torch.arange(64).reshape(4, 4, 4) % 2).float()),
+             note="0.5 counts as occupied (>= 0.5): IoU = 1/2"),
+        Case("empty grids", (torch.zeros(2, 3, 3, 3, dtype=torch.bool), torch.zeros(2, 3, 3, 3, dtype=torch.bool)),
+             note="both grids empty: IoU = 1, no NaN"),
     ]
 
 
@@ -163,6 +171,7 @@ EXERCISES = [
     Exercise(name="01.sphere_trace_step", points=2, function="sphere_trace_step", reference=sphere_trace_step,
              cases=_trace_cases, hidden_cases=_trace_hidden,
              atol=1e-6, rtol=1e-5,
+             outputs=("t", "hit"),
              description="One sphere-tracing step: hit where u < epsilon, else t + alpha u."),
     Exercise(name="01.grid_iou", points=2, function="grid_iou", reference=grid_iou,
              cases=_iou_cases, hidden_cases=_iou_hidden, atol=1e-9, rtol=1e-9,

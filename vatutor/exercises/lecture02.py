@@ -32,6 +32,11 @@ def _voxelize_cases():
         Case("a cloud of 500 points", (_points_in(box, 500, 1), box, 8), note="box not a cube, R = 8"),
         Case("points outside the box", (_points_in(box, 300, 2, margin=0.3), box, 6),
              note="points outside are dropped, not clamped"),
+        Case("on the faces", (torch.tensor([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0], [1.0, 0.5, 0.2]]), unit, 4),
+             note="the min and max faces of the box are inside"),
+        Case("batch of 2 boxes", (_points_in(torch.stack([box, _box(10)]), 50, 11, batch=2),
+                                  torch.stack([box, _box(10)]), 3),
+             note="points (2, N, 3), bounds (2, 2, 3) -> (2, R, R, R)"),
     ]
 
 

@@ -22,7 +22,10 @@ def _rodrigues_cases():
     return [
         Case("one rotation", (torch.tensor([[0.0, 0.0, torch.pi / 2]]),), note="(1, 3): 90 deg about z"),
         Case("batch of 8", (torch.randn(8, 3, generator=g),), grad_args=(0,), note="(8, 3), with gradient"),
-        Case("zero rotation", (torch.zeros(2, 3),), note="the identity, without NaN"),
+        Case("zero rotation", (torch.zeros(2, 3),), grad_args=(0,),
+             note="the identity, without NaN in the values or the gradient"),
+        Case("tiny angles", (1e-7 * torch.randn(3, 3, generator=_g(2)),), grad_args=(0,),
+             note="|r| ~ 1e-7: finite values and gradients (Taylor series)"),
         Case("extra batch dims", (0.5 * torch.randn(4, 24, 3, generator=g),), note="(4, 24, 3)"),
     ]
 
@@ -129,6 +132,7 @@ EXERCISES = [
     Exercise(name="03.forward_kinematics", points=3, function="forward_kinematics", reference=forward_kinematics,
              cases=_fk_cases, hidden_cases=_fk_hidden,
              atol=1e-4, rtol=1e-4,
+             outputs=("posed_joints", "transforms"),
              description="Posed joints (B, J, 3) and bone transforms (B, J, 4, 4) from local rotations."),
     Exercise(name="03.lbs", points=3, function="lbs", reference=lbs,
              cases=_lbs_cases, hidden_cases=_lbs_hidden, atol=1e-5, rtol=1e-4,

@@ -86,6 +86,8 @@ def _soft_cases():
              note="(2, 40, 24), s = 5, with gradient"),
         Case("sharper", (torch.rand(30, 6, generator=g), 50.0), grad_args=(0,),
              note="s = 50: close to the hard max"),
+        Case("s = 200", (torch.rand(8, 24, generator=g), 200.0), grad_args=(0,),
+             note="exp(200 o) overflows float32: no inf or NaN allowed"),
     ]
 
 
@@ -149,6 +151,7 @@ EXERCISES = [
     Exercise(name="04.max_composition", points=2, function="max_composition", reference=max_composition,
              cases=_max_cases, hidden_cases=_max_hidden,
              atol=1e-6, rtol=1e-5,
+             outputs=("occupancy", "part"),
              description="O = max_b o_b and the winning part index."),
     Exercise(name="04.softmax_blend", points=2, function="softmax_blend", reference=softmax_blend,
              cases=_soft_cases, hidden_cases=_soft_hidden,

@@ -116,7 +116,15 @@ def _broyden_cases():
     return [
         Case("linear map", lin, note="g(x) = A x, J^-1 = I before the update"),
         Case("random", _broyden_args(16, 3, 41), note="M = 16 problems in 3D"),
+        Case("zero denominator", _zero_step(), note="dx = 0 in the first two problems: "
+                                                    "J_inv stays as it is there (no NaN)"),
     ]
+
+
+def _zero_step():
+    J_inv, dx, dg = _broyden_args(5, 3, 44)
+    dx[:2] = 0
+    return J_inv, dx, dg
 
 
 def _broyden_hidden():
@@ -128,8 +136,12 @@ def _broyden_hidden():
 
 def _secant(case, outputs):
     J_new = outputs[0].astype(np.float64)
-    _, dx, dg = (a.double().numpy() for a in case.args)
-    err = np.abs((J_new @ dg[..., None])[..., 0] - dx).max()
+    J_inv, dx, dg = (a.double().numpy() for a in case.args)
+    denom = np.einsum("md,mde,me->m", dx, J_inv, dg)
+    ok = np.abs(denom) > 1e-9                     # the secant condition only where updated
+    if not ok.any():
+        return None
+    err = np.abs((J_new[ok] @ dg[ok][..., None])[..., 0] - dx[ok]).max()
     if err > 1e-3 * (1 + np.abs(dx).max()):
         return f"the secant condition J_new^-1 dg = dx fails (error up to {err:.2g})"
     return None

@@ -60,6 +60,8 @@ def _correction_cases():
         Case("value", _correction_args(4, 10), note="(M=4): the output must equal x_star"),
         Case("gradient", _correction_args(16, 11), grad_args=(1,),
              note="(M=16): d output / d g = -J_inv, through g only"),
+        Case("no gradient into x_star", _correction_args(6, 13), grad_args=(0, 1, 2),
+             note="x_star and J_inv carry gradients too: none may flow into them (sg[.])"),
     ]
 
 
@@ -134,6 +136,7 @@ EXERCISES = [
     Exercise(name="06.joint_targets", points=2, function="joint_targets", reference=joint_targets,
              cases=_joints_cases, hidden_cases=_joints_hidden,
              atol=1e-6, rtol=1e-6,
+             outputs=("points", "targets"),
              description="SNARF's joint-loss samples: joint positions and their one-hot target weights."),
     Exercise(name="06.soft_max_occupancy", points=2, function="soft_max_occupancy", reference=soft_max_occupancy,
              cases=_softmax_cases,
