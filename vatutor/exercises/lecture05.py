@@ -4,7 +4,6 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ..body import rodrigues
 from ..rootfind import broyden_update
 from ..skinning import backward_lbs, blend_transforms, initial_guesses, posed_occupancy
 from ._core import Case, Exercise, seeded as _g

@@ -14,7 +14,10 @@ heading (the spec's points are what count).
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import re
+import types
+from typing import Callable
 
 HEADING = re.compile(
     r"^\s*#\s*Exercise\s+(?P<name>\d{2}\.[A-Za-z_][\w]*)\s*(?:\((?P<points>[\d.]+)\s*points?\))?",
@@ -60,3 +63,52 @@ def find_exercise_cells(nb: dict) -> list:
             pts = float(m.group("points")) if m.group("points") else None
             found[m.group("name")] = ExerciseCell(m.group("name"), pts, i, src)
     return sorted(found.values(), key=lambda c: c.index)
+
+
+_PLAIN = (int, float, complex, str, bytes, bool, type(None))
+
+
+def _plain(value, depth: int = 0) -> bool:
+    """A value the grader recreates from the notebook: a call-free constant."""
+    if isinstance(value, _PLAIN):
+        return True
+    if isinstance(value, (tuple, list, frozenset, set)) and depth < 3:
+        return all(_plain(v, depth + 1) for v in value)
+    if isinstance(value, dict) and depth < 3:
+        return all(_plain(k, depth + 1) and _plain(v, depth + 1) for k, v in value.items())
+    return False
+
+
+def notebook_values_used(fn: Callable, _depth: int = 0, _seen=None) -> list:
+    """Names of notebook globals ``fn`` reads that the grader will not have.
+
+    The grader runs a notebook's imports, ``def``/``class`` statements and
+    call-free assignments; a global holding e.g. a tensor or a model made by
+    a call in another cell exists in the notebook only.
+    """
+    seen = set() if _seen is None else _seen
+    code = getattr(fn, "__code__", None)
+    glob = getattr(fn, "__globals__", None)
+    if code is None or glob is None or id(fn) in seen or _depth > 3:
+        return []
+    seen.add(id(fn))
+    names, stack = set(), [code]
+    while stack:
+        c = stack.pop()
+        names.update(c.co_names)
+        stack.extend(k for k in c.co_consts if isinstance(k, types.CodeType))
+    out = []
+    for n in sorted(names):
+        if n not in glob:
+            continue
+        v = glob[n]
+        if inspect.ismodule(v) or inspect.isclass(v) or _plain(v):
+            continue
+        if inspect.isfunction(v):
+            if getattr(v, "__module__", None) == glob.get("__name__"):
+                out += [m for m in notebook_values_used(v, _depth + 1, seen) if m not in out]
+            continue
+        if callable(v):
+            continue
+        out.append(n)
+    return out

@@ -349,7 +349,7 @@ def lecture_exercises(lecture) -> list:
     for ex in core.all_exercises():
         if ex.name.split(".")[0] == number:
             found[ex.name] = ex
-    for name, ex in core._REGISTERED.items():
+    for name, ex in core.registered().items():
         if name.split(".")[0] == number:
             found[name] = ex
     if not found:
