@@ -64,6 +64,8 @@ def _max_cases():
         Case("batch of poses", (torch.rand(2, 50, 24, generator=g),), grad_args=(0,),
              note="(B=2, N=50, K=24), with gradient"),
         Case("a single part", (torch.rand(7, 1, generator=g),), note="K = 1: the part itself, index 0"),
+        Case("a tie", (torch.tensor([[0.2, 0.8, 0.8], [0.5, 0.5, 0.1]]),),
+             note="equal maxima: the lowest part index wins (1, then 0)"),
     ]
 
 
