@@ -21,3 +21,11 @@ def test_start_finds_the_lectures_folder():
 def test_unknown_command_is_an_error():
     out = run("teach")
     assert out.returncode == 2 and "invalid choice" in out.stderr
+
+
+def test_grade_help_lists_the_instructor_options():
+    out = run("grade", "--help")
+    assert out.returncode == 0
+    for flag in ("--lecture", "--roster", "--format", "--feedback-dir", "--all-or-nothing",
+                 "--due", "--update", "--released", "--layout"):
+        assert flag in out.stdout

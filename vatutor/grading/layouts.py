@@ -295,7 +295,9 @@ def discover(paths, *, roster: Roster | None = None, released=(), layout: str = 
     for sid, members in sorted(groups.items()):
         kinds = {e.kind for e, _ in members}
         origins = {e.origin for e, _ in members}
-        if len(members) > 1 and not (kinds == {"canvas"} and all(o.is_file() for o in origins)):
+        lms_files = len(kinds) == 1 and kinds <= {"canvas", "moodle"} and all(
+            o.is_file() for o in origins)      # one student's files in a flat bulk download
+        if len(members) > 1 and not lms_files:
             where = ", ".join(str(e.origin) for e, _ in members)
             raise LayoutError(f"two submissions would both be student {sid!r}: {where}; "
                               f"rename one, or give a --roster that tells them apart")

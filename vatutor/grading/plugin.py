@@ -139,6 +139,16 @@ class ExerciseItem(pytest.Item):
         return self.path, None, f"{self.parent.submission.student}: {self.exercise.name}"
 
 
+@pytest.hookimpl(optionalhook=True)
+def pytest_xdist_make_scheduler(config, log):
+    """Under ``-n N``, send all of a student's items to one worker (each student is
+    graded once, in one sandbox), as ``--dist loadscope`` does."""
+    if getattr(config, "_vatutor", None) is None:
+        return None
+    from xdist.scheduler import LoadScopeScheduling
+    return LoadScopeScheduling(config, log)
+
+
 def pytest_runtest_logreport(report) -> None:
     """Collect points from the reports (they come back from xdist workers too)."""
     if report.when != "call":
