@@ -56,6 +56,8 @@ def book_of(results, exercises, grader=None, due=None, all_or_nothing=False) -> 
                     info["late_hours"] = round(max(0.0, sub.timestamp - due.timestamp()) / 3600, 2)
             elif sub.late_source:
                 info["submitted_from"] = sub.late_source
+            if sub.late_source == "Canvas LATE mark":
+                info["late"] = True
         entry[INTERNAL] = info
         book[r.student] = entry
     return book

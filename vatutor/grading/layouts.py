@@ -251,6 +251,8 @@ def _timestamp(entry: _Entry):
                 return parse_time(t.read_text().strip()).timestamp(), "timestamp.txt"
             except (OSError, ValueError):
                 pass
+    if entry.kind in ("canvas", "moodle"):
+        return None, ""      # a bulk download's file times are the download's, not the student's
     times = [f.stat().st_mtime for f in entry.files + entry.others if f.exists()]
     return (max(times), "file time") if times else (None, "")
 
