@@ -120,7 +120,13 @@ def run(args) -> int:
     book = export.book_of(results, exercises, grader, due, args.all_or_nothing)
     if args.update and feedback.exists():
         try:
-            book = export.merge(json.loads(feedback.read_text()), book)
+            old = json.loads(feedback.read_text())
+            new_ids = sorted(set(export.students(book)) - set(export.students(old)))
+            if new_ids:
+                print(f"vatutor grade: note: {', '.join(new_ids)} not in {feedback} before; "
+                      f"added (use --layout student to grade one student's folder)",
+                      file=sys.stderr)
+            book = export.merge(old, book)
         except (ValueError, KeyError) as e:
             return _error(f"cannot update {feedback}: it is not a vatutor gradebook ({e})")
     export.write_json(feedback, book)
