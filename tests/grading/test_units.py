@@ -149,3 +149,27 @@ def test_release_matches_nbgraders_own_released_ps1():
         for a, b in zip(ours["cells"], theirs):
             sa = "".join(a["source"]) if isinstance(a["source"], list) else a["source"]
             assert sa == "".join(b["source"]), src.name
+
+
+def test_round_trips_through_a_real_sandbox():
+    """Inputs go parent -> child and outputs child -> parent with shape and dtype intact."""
+    import torch
+
+    from vatutor.grading.sandbox import Sandbox
+    values = [torch.tensor(0.5), torch.tensor(2.0, dtype=torch.float64), torch.zeros(1),
+              torch.zeros(0, 3), torch.tensor([True, False]), torch.tensor(True),
+              torch.arange(3), torch.tensor(7), np.float64(1.5) * np.ones((2, 2))]
+    arrays = []
+    wire = {"name": "echo", "args": channel.encode(tuple(values), arrays),
+            "kwargs": channel.encode({}, arrays), "grad_args": []}
+    with Sandbox(memory_mb=512) as sb:
+        reply, _ = sb.request({"op": "exec", "filename": "<echo>",
+                               "source": "def echo(*args):\n    return args"})
+        assert reply["ok"]
+        reply, out = sb.request({"op": "run", "exercise": "x", "function": "echo", "case": wire},
+                                arrays, timeout=30)
+    assert reply["error"] is None, reply
+    got = channel.decode(reply["outputs"], out)
+    for v, g in zip(values, got):
+        v = v.numpy() if isinstance(v, torch.Tensor) else v
+        assert g.shape == v.shape and g.dtype == v.dtype and np.array_equal(g, v)
