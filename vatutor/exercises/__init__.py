@@ -2,11 +2,20 @@
 
 In a notebook::
 
-    from vatutor.exercises import check
+    from vatutor.exercises import check, use
     check("03.lbs", lbs)
-"""
-from ._core import (Case, CaseResult, Exercise, Report, Verdict, all_exercises,
-                    check, compare_outputs, get, judge, run_case, to_arrays, use)
+    lbs = use(lbs, "03.lbs")
 
-__all__ = ["Case", "CaseResult", "Exercise", "Report", "Verdict", "all_exercises",
-           "check", "compare_outputs", "get", "judge", "run_case", "to_arrays", "use"]
+Specs: :mod:`.spec` (``Exercise``, ``Case``), shared seeded inputs in
+:mod:`.inputs`, judging and points in :mod:`.judging`, the registry of
+lecture and instructor specs in :mod:`.registry`.
+"""
+from ._core import (Case, CaseResult, Exercise, Report, Verdict, all_exercises, case_points,
+                    check, compare_outputs, describe_exception, get, is_reference, judge,
+                    load_spec, register, registered, run_case, score, set_check_hook, to_arrays,
+                    use)
+
+__all__ = ["Case", "CaseResult", "Exercise", "Report", "Verdict", "all_exercises", "case_points",
+           "check", "compare_outputs", "describe_exception", "get", "is_reference", "judge",
+           "load_spec", "register", "registered", "run_case", "score", "set_check_hook",
+           "to_arrays", "use"]
