@@ -10,11 +10,9 @@ in the notebook exactly the verdict the grader will give on visible cases.
 """
 from __future__ import annotations
 
-import dataclasses
-import importlib
 import time
 import traceback
-from typing import Any, Callable, Sequence
+from typing import Any, Callable
 
 import numpy as np
 import torch
@@ -22,135 +20,15 @@ import torch
 __all__ = [
     "Case", "Exercise", "CaseResult", "Verdict", "Report",
     "run_case", "judge", "check", "get", "all_exercises", "to_arrays",
-    "register", "load_spec", "use",
+    "register", "load_spec", "use", "describe_exception", "set_check_hook", "case_points",
+    "score", "is_reference", "notebook_values_used", "registered",
 ]
 
-
-@dataclasses.dataclass
-class Case:
-    """One input to an exercise function.
-
-    args/kwargs: what the function is called with (tensors, arrays, scalars).
-    grad_args: indices of positional tensor arguments whose gradient is
-        compared with the reference's (the loss is a fixed random weighting
-        of all outputs).
-    note: a short description shown to the student, e.g. "batch of 4, 24 joints".
-    """
-    name: str
-    args: tuple = ()
-    kwargs: dict = dataclasses.field(default_factory=dict)
-    grad_args: tuple = ()
-    note: str = ""
-
-
-@dataclasses.dataclass
-class Exercise:
-    """Spec of one exercise.
-
-    name: "NN.short" (lecture number, dot, name), e.g. "03.lbs".
-    function: the name of the function the student defines in the cell.
-    reference: the library function that solves it.
-    cases: () -> list[Case], the visible cases (seeded, deterministic).
-    hidden_cases: () -> list[Case], cases only the grader runs.
-    atol, rtol: tolerances of the value comparison (np.allclose semantics).
-    properties: extra checks ``(case, outputs) -> message or None`` run on
-        the student's outputs (e.g. "rows of R are orthonormal").
-    time_limit: seconds one case may take in the grader.
-    """
-    name: str
-    points: float
-    function: str
-    reference: Callable
-    cases: Callable[[], list]
-    hidden_cases: Callable[[], list] | None = None
-    atol: float = 1e-5
-    rtol: float = 1e-4
-    properties: Sequence[Callable] = ()
-    time_limit: float = 10.0
-    description: str = ""
-
-    def all_cases(self, hidden: bool = True) -> list:
-        cases = list(self.cases())
-        if hidden and self.hidden_cases is not None:
-            cases += list(self.hidden_cases())
-        return cases
-
-
-@dataclasses.dataclass
-class CaseResult:
-    """What running a function on one case produced, as plain data.
-
-    outputs: list of numpy arrays (a single output is a list of one).
-    grads: list of gradient arrays for ``case.grad_args`` (None where the
-        output did not depend on that input).
-    error: "not_implemented", "exception", "not_differentiable" or None;
-    message: a short explanation for the student.
-    seconds: wall time of the call.
-    """
-    outputs: list | None = None
-    grads: list | None = None
-    error: str | None = None
-    message: str = ""
-    seconds: float = 0.0
-
-
-@dataclasses.dataclass
-class Verdict:
-    case: str
-    passed: bool
-    message: str
-    note: str = ""
-
-
-@dataclasses.dataclass
-class Report:
-    """The result of ``check()``: truthy when every case passed."""
-    exercise: str
-    verdicts: list
-    points: float
-    max_points: float
-
-    @property
-    def passed(self) -> bool:
-        return bool(self.verdicts) and all(v.passed for v in self.verdicts)
-
-    def __bool__(self) -> bool:
-        return self.passed
-
-    def text(self) -> str:
-        lines = []
-        n_ok = sum(v.passed for v in self.verdicts)
-        head = "PASSED" if self.passed else "NOT YET"
-        lines.append(f"{self.exercise}: {head}  ({n_ok}/{len(self.verdicts)} cases, "
-                     f"{self.points:g}/{self.max_points:g} points)")
-        for v in self.verdicts:
-            mark = "ok  " if v.passed else "FAIL"
-            note = f" [{v.note}]" if v.note else ""
-            lines.append(f"  {mark} {v.case}{note}" + ("" if v.passed else f": {v.message}"))
-        return "\n".join(lines)
-
-    def __repr__(self) -> str:
-        return self.text()
-
-    def _repr_html_(self) -> str:
-        import html
-        color = "#1a7f37" if self.passed else "#b35900"
-        rows = "".join(
-            f"<li>{'&#10004;' if v.passed else '&#10008;'} <b>{html.escape(v.case)}</b>"
-            f"{' <i>' + html.escape(v.note) + '</i>' if v.note else ''}"
-            f"{'' if v.passed else ': ' + html.escape(v.message)}</li>"
-            for v in self.verdicts)
-        n_ok = sum(v.passed for v in self.verdicts)
-        return (f"<div style='border-left:4px solid {color};padding-left:8px'>"
-                f"<b style='color:{color}'>{html.escape(self.exercise)}: "
-                f"{'passed' if self.passed else 'not yet'}</b> "
-                f"({n_ok}/{len(self.verdicts)} cases, {self.points:g}/{self.max_points:g} points)"
-                f"<ul style='margin:2px 0'>{rows}</ul></div>")
-
-
-def seeded(seed: int) -> torch.Generator:
-    """A CPU generator seeded with ``seed``: every spec's cases are deterministic."""
-    return torch.Generator().manual_seed(seed)
+from .judging import (_kind, case_points, compare_grads, compare_outputs, is_reference,  # noqa: F401
+                      judge, score, tolerances)
+from .notebook import notebook_values_used
+from .registry import _REGISTERED, all_exercises, get, load_spec, register, registered  # noqa: F401
+from .spec import Case, CaseResult, Exercise, Report, Verdict, _pts, seeded  # noqa: F401
 
 
 # ---------------------------------------------------------------- conversion
@@ -221,7 +99,7 @@ def run_case(fn: Callable, case: Case) -> CaseResult:
                           "(the function still raises NotImplementedError)",
                           seconds=time.perf_counter() - t0)
     except (Exception, SystemExit) as e:  # noqa: BLE001 - any student error is a verdict
-        return CaseResult(error="exception", message=_describe_exception(e),
+        return CaseResult(error="exception", message=describe_exception(e),
                           seconds=time.perf_counter() - t0)
     seconds = time.perf_counter() - t0
     try:
@@ -253,7 +131,9 @@ def _gradients(value, args, grad_args):
     return [None if g is None else g.detach().numpy().copy() for g in grads], ""
 
 
-def _describe_exception(e: BaseException) -> str:
+def describe_exception(e: BaseException) -> str:
+    """``"TypeError: ... (line 3: return x @ y)"``: an exception in a student's
+    function, with the innermost line of the student's own code."""
     import os
     tb = traceback.extract_tb(e.__traceback__)
     where = ""
@@ -269,171 +149,7 @@ def _describe_exception(e: BaseException) -> str:
     return f"{type(e).__name__}: {e}{where}"
 
 
-# ---------------------------------------------------------------- judging
-
-def judge(exercise: Exercise, case: Case, got: CaseResult, expected: CaseResult) -> Verdict:
-    """Compare a student's result with the reference's, in plain words."""
-    v = lambda ok, msg="": Verdict(case.name, ok, msg, case.note)  # noqa: E731
-    if expected.error:
-        return v(False, f"internal error in the reference: {expected.message}")
-    if got.error and got.error != "not_differentiable":
-        # not_implemented, exception, and the grader's timeout / crashed /
-        # reference_called: the message already says it in words.
-        return v(False, got.message)
-    if exercise.time_limit and got.seconds > exercise.time_limit:
-        return v(False, f"too slow: took {got.seconds:.2f} s, the limit is "
-                        f"{exercise.time_limit:g} s")
-    msg = compare_outputs(expected.outputs, got.outputs, exercise.atol, exercise.rtol)
-    if msg:
-        return v(False, msg)
-    if got.error == "not_differentiable":
-        return v(False, got.message)
-    if case.grad_args:
-        msg = compare_grads(expected.grads, got.grads, case, exercise.atol, exercise.rtol)
-        if msg:
-            return v(False, msg)
-    for prop in exercise.properties:
-        msg = prop(case, got.outputs)
-        if msg:
-            return v(False, msg)
-    return v(True)
-
-
-def compare_outputs(expected: list, got: list, atol: float, rtol: float) -> str:
-    """'' when ``got`` matches ``expected``, else what is wrong."""
-    if len(expected) != len(got):
-        return f"expected {len(expected)} output(s), got {len(got)}"
-    for k, (e, g) in enumerate(zip(expected, got)):
-        which = f"output {k}: " if len(expected) > 1 else ""
-        if e.shape != g.shape:
-            return f"{which}wrong shape: expected {tuple(e.shape)}, got {tuple(g.shape)}"
-        if _kind(e) != _kind(g):
-            return f"{which}wrong dtype: expected {_kind(e)} values ({e.dtype}), got {g.dtype}"
-        if _kind(e) == "bool" or _kind(e) == "integer":
-            bad = np.argwhere(e != g)
-            if len(bad):
-                i = tuple(int(x) for x in bad[0])
-                return (f"{which}{len(bad)} of {e.size} entries differ, first at index {i}: "
-                        f"expected {e[i]}, got {g[i]}")
-            continue
-        e64, g64 = e.astype(np.float64), g.astype(np.float64)
-        nan = ~np.isfinite(g64) & np.isfinite(e64)
-        if nan.any():
-            i = tuple(int(x) for x in np.argwhere(nan)[0])
-            return f"{which}{int(nan.sum())} NaN/inf value(s), first at index {i}"
-        err = np.abs(e64 - g64)
-        bad = err > atol + rtol * np.abs(e64)
-        if bad.any():
-            i = np.unravel_index(np.argmax(err), err.shape)
-            i = tuple(int(x) for x in i)
-            return (f"{which}wrong values in {int(bad.sum())} of {e.size} entries; largest error "
-                    f"{err[i]:.3g} at index {i} (expected {e64[i]:.6g}, got {g64[i]:.6g})")
-    return ""
-
-
-def compare_grads(expected: list, got: list | None, case: Case, atol: float, rtol: float) -> str:
-    if got is None:
-        return "no gradient could be computed"
-    for i, e, g in zip(case.grad_args, expected, got):
-        if e is None:
-            continue
-        if g is None:
-            return f"wrong gradient: the output does not depend on argument {i}"
-        msg = compare_outputs([e], [g], max(atol, 1e-5) * 10, max(rtol, 1e-4) * 10)
-        if msg:
-            return f"wrong gradient w.r.t. argument {i}: {msg}"
-    return ""
-
-
-def _kind(a: np.ndarray) -> str:
-    if a.dtype == np.bool_:
-        return "bool"
-    if np.issubdtype(a.dtype, np.integer):
-        return "integer"
-    if np.issubdtype(a.dtype, np.floating):
-        return "float"
-    return str(a.dtype)
-
-
-# ---------------------------------------------------------------- registry
-
-_REGISTERED: dict = {}   # name -> Exercise, from register() / load_spec()
-
-
-def register(exercises) -> list:
-    """Make exercises (a list, or a module with ``EXERCISES``) known to :func:`get`.
-
-    Registered specs take precedence over the lecture modules. Returns the list.
-    """
-    exercises = list(getattr(exercises, "EXERCISES", exercises))
-    for ex in exercises:
-        if not isinstance(ex, Exercise):
-            raise TypeError(f"expected Exercise objects, got {type(ex).__name__}")
-        _REGISTERED[ex.name] = ex
-    return exercises
-
-
-def load_spec(path) -> list:
-    """Import an instructor's spec module from a file path and :func:`register` it.
-
-    The module must define ``EXERCISES`` (a list of :class:`Exercise`). It is
-    imported once per path under the name ``vatutor_spec_<stem>``.
-    """
-    import importlib.util
-    import sys
-    from pathlib import Path
-    path = Path(path).resolve()
-    modname = f"vatutor_spec_{path.stem}"
-    module = sys.modules.get(modname)
-    if module is None or Path(getattr(module, "__file__", "")).resolve() != path:
-        spec = importlib.util.spec_from_file_location(modname, path)
-        if spec is None or spec.loader is None:
-            raise ImportError(f"cannot import a spec module from {path}")
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[modname] = module
-        try:
-            spec.loader.exec_module(module)
-        except BaseException:
-            sys.modules.pop(modname, None)
-            raise
-    if not hasattr(module, "EXERCISES"):
-        raise ImportError(f"{path} defines no EXERCISES list")
-    return register(module)
-
-
-def get(name: str) -> Exercise:
-    """The spec of exercise ``name`` ("03.lbs"): a registered spec, else
-    the one in vatutor.exercises.lectureNN."""
-    if isinstance(name, str) and name in _REGISTERED:
-        return _REGISTERED[name]
-    if not isinstance(name, str) or "." not in name:
-        raise KeyError(f"exercise names look like '03.lbs'; got {name!r}")
-    lecture = name.split(".", 1)[0]
-    registered = [n for n in _REGISTERED if n.split(".", 1)[0] == lecture]
-    try:
-        module = importlib.import_module(f"vatutor.exercises.lecture{lecture}")
-    except ModuleNotFoundError:
-        if registered:
-            raise KeyError(f"no exercise {name!r}; lecture {lecture} has: "
-                           f"{', '.join(registered)}") from None
-        raise KeyError(f"no exercises for lecture {lecture!r} (looked for "
-                       f"vatutor.exercises.lecture{lecture})") from None
-    for ex in module.EXERCISES:
-        if ex.name == name:
-            return ex
-    known = ", ".join(ex.name for ex in module.EXERCISES)
-    raise KeyError(f"no exercise {name!r}; lecture {lecture} has: {known}")
-
-
-def all_exercises() -> list:
-    """Every exercise of every lecture module, in lecture order."""
-    import pkgutil
-    import vatutor.exercises as pkg
-    out = []
-    for info in sorted(pkgutil.iter_modules(pkg.__path__), key=lambda m: m.name):
-        if info.name.startswith("lecture"):
-            out.extend(importlib.import_module(f"vatutor.exercises.{info.name}").EXERCISES)
-    return out
+_describe_exception = describe_exception   # the old private name
 
 
 # ---------------------------------------------------------------- check()
@@ -445,15 +161,45 @@ class CheckFailed(AssertionError):
     """Raised by check() only in strict mode (``VATUTOR_STRICT_CHECKS=1``)."""
 
 
-def check(name: str, fn: Callable, *, quiet: bool = False) -> Report:
+_CHECK_HOOK = None   # set_check_hook(): replaces check() (the grading sandbox uses it)
+_HIDDEN_WEIGHTS: dict = {}   # exercise name -> total weight of its hidden cases
+
+
+def set_check_hook(hook: Callable | None) -> None:
+    """Make every later :func:`check` call ``hook(name, fn, quiet=...)`` instead.
+
+    The grading sandbox sets a hook that does nothing, so ``check()`` lines
+    inside graded cells neither print nor cost time; ``None`` restores check().
+    """
+    global _CHECK_HOOK
+    _CHECK_HOOK = hook
+
+
+def _hidden_weight(exercise: Exercise) -> float:
+    if exercise.name not in _HIDDEN_WEIGHTS:
+        try:
+            hidden = exercise.hidden_cases() if exercise.hidden_cases is not None else []
+            _HIDDEN_WEIGHTS[exercise.name] = sum(max(float(c.weight), 0.0) for c in hidden)
+        except Exception:  # noqa: BLE001 - only the points shown depend on it
+            _HIDDEN_WEIGHTS[exercise.name] = 0.0
+    return _HIDDEN_WEIGHTS[exercise.name]
+
+
+def check(name: str, fn: Callable, *, quiet: bool = False, all_or_nothing: bool = False) -> Report:
     """Run the visible cases of exercise ``name`` on ``fn`` and show a report.
 
     Never raises: an unknown name, a missing function or any error inside
     ``fn`` becomes a line of the report. Returns the :class:`Report`
-    (truthy when all cases pass). Only with the environment variable
+    (truthy when all cases pass). Points are those the grader gives for the
+    visible cases (each case carries its share of the exercise's points); the
+    hidden cases, run only by the grader, carry the rest. Handed the
+    library's own reference, the cases pass but the report says that it
+    would score 0 when graded. Only with the environment variable
     ``VATUTOR_STRICT_CHECKS=1`` (used when lectures run with the reference
     solutions) does a failing check raise :class:`CheckFailed`.
     """
+    if _CHECK_HOOK is not None:
+        return _CHECK_HOOK(name, fn, quiet=quiet)
     try:
         exercise = get(name)
     except KeyError as e:
@@ -476,7 +222,33 @@ def check(name: str, fn: Callable, *, quiet: bool = False) -> Report:
         if got.error == "not_implemented":
             break  # one line is enough
     ok = bool(verdicts) and all(v.passed for v in verdicts)
-    report = Report(name, verdicts, exercise.points if ok else 0.0, exercise.points)
+    hidden = _hidden_weight(exercise)
+    visible = sum(max(float(c.weight), 0.0) for c in cases)
+    share = exercise.points * visible / (visible + hidden) if visible + hidden > 0 else 0.0
+    points = case_points(exercise, list(cases)) if cases else []
+    if hidden and points:
+        points = [p * share / sum(points) for p in points] if sum(points) else points
+    reference = is_reference(fn, exercise)
+    got_points = 0.0 if reference else (
+        (share if ok else 0.0) if all_or_nothing else score(exercise, points, verdicts))
+    notes = []
+    if reference:
+        ref = exercise.reference
+        notes.append(f"this is the library's own reference ({getattr(ref, '__module__', '?')}."
+                     f"{getattr(ref, '__name__', '?')}): it passes here but would score 0 "
+                     f"when graded; write the function yourself")
+    elif hidden:
+        notes.append(f"these visible cases are worth {_pts(share)} of the {_pts(exercise.points)} "
+                     f"points; the grader also runs hidden cases worth "
+                     f"{_pts(exercise.points - share)} (only the exercise cell and the notebook's "
+                     f"imports, definitions and constants are graded)")
+    missing = notebook_values_used(fn)
+    if missing and not reference:
+        notes.append(f"your function uses {', '.join(missing)}, computed in the notebook: the "
+                     f"grader runs only the exercise cell and the notebook's imports, "
+                     f"definitions and call-free constants, so it will not have "
+                     f"{'it' if len(missing) == 1 else 'them'}")
+    report = Report(name, verdicts, round(got_points, 4), exercise.points, notes)
     _LAST_CHECK[name] = (fn, ok)
     return _show(report, quiet)
 
@@ -503,7 +275,7 @@ def use(fn: Callable, name: str, *, quiet: bool = False) -> Callable:
             print(f"use: {e.args[0]}; keeping the function as it is")
         return fn
     label = exercise.function
-    if fn is exercise.reference:
+    if is_reference(fn, exercise):
         passed = True
     elif _LAST_CHECK.get(name, (None, False))[0] is fn:
         passed = _LAST_CHECK[name][1]
@@ -542,7 +314,8 @@ class _Silent(Report):
     """A report already displayed: repr stays empty so it is not shown twice."""
 
     def __init__(self, report: Report):
-        super().__init__(report.exercise, report.verdicts, report.points, report.max_points)
+        super().__init__(report.exercise, report.verdicts, report.points, report.max_points,
+                         report.notes)
 
     def _ipython_display_(self) -> None:
         pass

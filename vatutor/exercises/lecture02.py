@@ -32,6 +32,11 @@ def _voxelize_cases():
         Case("a cloud of 500 points", (_points_in(box, 500, 1), box, 8), note="box not a cube, R = 8"),
         Case("points outside the box", (_points_in(box, 300, 2, margin=0.3), box, 6),
              note="points outside are dropped, not clamped"),
+        Case("on the faces", (torch.tensor([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0], [1.0, 0.5, 0.2]]), unit, 4),
+             note="the min and max faces of the box are inside"),
+        Case("batch of 2 boxes", (_points_in(torch.stack([box, _box(10)]), 50, 11, batch=2),
+                                  torch.stack([box, _box(10)]), 3),
+             note="points (2, N, 3), bounds (2, 2, 3) -> (2, R, R, R)"),
     ]
 
 
@@ -106,14 +111,17 @@ def _ms_hidden():
 
 
 EXERCISES = [
-    Exercise("02.voxelize", 2, "voxelize", voxelize, _voxelize_cases, _voxelize_hidden,
+    Exercise(name="02.voxelize", points=2, function="voxelize", reference=voxelize,
+             cases=_voxelize_cases, hidden_cases=_voxelize_hidden,
              atol=0, rtol=0,
              description="Occupancy grid (R, R, R) of a point cloud in a box; drop points outside."),
-    Exercise("02.sample_grid", 3, "sample_grid", sample_grid, _sample_cases, _sample_hidden,
+    Exercise(name="02.sample_grid", points=3, function="sample_grid", reference=sample_grid,
+             cases=_sample_cases, hidden_cases=_sample_hidden,
              atol=1e-5, rtol=1e-4,
              description="Trilinear interpolation of a cell-centred grid (B, C, X, Y, Z) at points "
                          "(B, N, 3) in the unit cube, -> (B, N, C)."),
-    Exercise("02.multiscale_features", 3, "multiscale_features", multiscale_features, _ms_cases,
-             _ms_hidden, atol=1e-5, rtol=1e-4,
+    Exercise(name="02.multiscale_features", points=3, function="multiscale_features", reference=multiscale_features,
+             cases=_ms_cases,
+             hidden_cases=_ms_hidden, atol=1e-5, rtol=1e-4,
              description="Concatenate every grid sampled at the point and its 6 axis neighbours."),
 ]
