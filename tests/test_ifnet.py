@@ -244,7 +244,9 @@ def test_costs_are_measured():
     assert cg["params"] == sum(p.numel() for p in g.parameters())
     assert cg["code_bytes"] == 128 * 4
     assert cf["code_bytes"] == 4 * sum(t.numel() for t in f.encode(grid))
-    assert cf["decoder_input_floats"] == 7 * (1 + 4 + 8 + 16 + 16) + 3
+    assert cf["decoder_input_floats"] == 7 * (1 + 4 + 8 + 16 + 16)   # features only, as IF-Nets
+    fx = I.IFNet(resolution=16, with_coordinates=True)
+    assert I.model_costs(fx, grid, n_points=2000, repeats=1)["decoder_input_floats"] == 7 * 45 + 3
     assert "parameters" in I.costs_table({"global": cg, "ifnet": cf})
 
 
@@ -294,3 +296,18 @@ def test_gap_is_largest_on_partial_scans(comparison):
     m = comparison["metrics"]
     gap = {k: m["ifnet"][k]["iou"] - m["global"][k]["iou"] for k in I.INPUT_KINDS}
     assert gap["partial"] == max(gap.values()), gap
+
+
+def test_ifnet_decoder_sees_features_only_unless_asked():
+    """IF-Nets' decoder reads the multi-scale features, not the query coordinates."""
+    torch.manual_seed(0)
+    grid = torch.zeros(1, 1, 16, 16, 16)
+    x = torch.rand(1, 5, 3) - 0.5
+    f = I.IFNet(resolution=16)
+    codes = f.encode(grid)
+    phi = I.multiscale_features(codes, x, f.delta)
+    assert f.decoder(phi)[..., 0].allclose(f.decode(codes, x))
+    fx = I.IFNet(resolution=16, with_coordinates=True)
+    codes = fx.encode(grid)
+    phi = I.multiscale_features(codes, x, fx.delta)
+    assert fx.decoder(torch.cat([phi, x], -1))[..., 0].allclose(fx.decode(codes, x))

@@ -425,26 +425,33 @@ class GlobalOccupancyNet(nn.Module):
 
 
 class IFNet(nn.Module):
-    """IF-Net: feature grids F_0..F_n = g(X); o(p) = sigma(f([phi(x), x])), phi from
+    """IF-Net: feature grids F_0..F_n = g(X); o(p) = sigma(f(phi(x))), phi from
     ``multiscale_features`` with offsets of delta (unit cube; default one input cell).
 
+    As in IF-Nets the decoder sees the features only; ``with_coordinates=True`` also
+    feeds x, o(p) = sigma(f([phi(x), x])), which lets the decoder learn position-specific
+    rules instead of a local one.
     encode: grid (B, 1, R, R, R) -> list of (B, C_s, R_s, R_s, R_s);
     decode: grids, x (B, N, 3) -> logits (B, N). f is a per-point MLP (= 1x1 convs).
     """
 
     def __init__(self, resolution: int = 32, channels=(4, 8, 16, 16), hidden: int = 128,
-                 layers: int = 3, delta: float | None = None):
+                 layers: int = 3, delta: float | None = None, with_coordinates: bool = False):
         super().__init__()
         self.encoder = VoxelEncoder(channels)
         self.delta = 1.0 / resolution if delta is None else float(delta)
-        self.decoder = MLP(7 * (1 + sum(channels)) + 3, 1, hidden, layers, activation="relu")
+        self.with_coordinates = bool(with_coordinates)
+        in_dim = 7 * (1 + sum(channels)) + (3 if with_coordinates else 0)
+        self.decoder = MLP(in_dim, 1, hidden, layers, activation="relu")
 
     def encode(self, grid: torch.Tensor) -> list:
         return self.encoder(grid)
 
     def decode(self, grids: list, x: torch.Tensor) -> torch.Tensor:
         phi = multiscale_features(grids, x, self.delta)
-        return self.decoder(torch.cat([phi, x], -1))[..., 0]
+        if self.with_coordinates:
+            phi = torch.cat([phi, x], -1)
+        return self.decoder(phi)[..., 0]
 
     def forward(self, grid: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
         return self.decode(self.encode(grid), x)
@@ -641,7 +648,7 @@ def model_costs(model: nn.Module, grid: torch.Tensor, n_points: int = 100_000,
             t_dec.append(time.perf_counter() - t0)
         probe = x[:, :chunk]
         if isinstance(model, IFNet):
-            width = multiscale_features(code, probe, model.delta).shape[-1] + 3
+            width = multiscale_features(code, probe, model.delta).shape[-1] + 3 * model.with_coordinates
         else:
             width = code.shape[-1] + 3
     return {"params": sum(p.numel() for p in model.parameters()), "code_bytes": _nbytes(code),

@@ -114,7 +114,7 @@ def _named(name: str) -> dict:
         return _arms_out(0.0)
     if name == "a_pose":
         return _arms_out(45.0)
-    if name == "star":   # SNARF's canonical pose: legs apart by about 30 degrees, arms out
+    if name == "star":   # the course's canonical pose: hips at 15 deg (legs 30 deg apart), arms out; SNARF uses pi/6
         return {**_arms_out(20.0), "left_hip": (0, 0, 15 * D), "right_hip": (0, 0, -15 * D)}
     if name == "sitting":
         return {"left_hip": (-90 * D, 0, 0), "right_hip": (-90 * D, 0, 0),
