@@ -1,4 +1,4 @@
-"""Reconstruction metrics with the Occupancy Networks definitions.
+"""Reconstruction metrics: the Occupancy Networks definitions, and Tatarchenko et al.'s F-score.
 
 For a predicted surface P and a ground truth G (each sampled with many
 points; 100k in the papers):
@@ -11,6 +11,8 @@ points; 100k in the papers):
 - Chamfer-L2    = (mean_p d(p, G)^2 + mean_g d(g, P)^2) / 2
 - F-score(tau)  = 2 P R / (P + R),  precision P = frac{p : d(p, G) < tau},
                   recall R = frac{g : d(g, P) < tau};  tau = 1 cm by default
+                  (Tatarchenko et al. 2019, "What do single-view 3D reconstruction
+                  networks learn?"; not an Occupancy Networks metric)
 - normal consistency = (mean_p |n_p . n_g(p)| + mean_g |n_g . n_p(g)|) / 2,
                   g(p) the nearest GT point of p (and vice versa)
 - point-to-surface = mean_{p in P} min_{q in mesh G} |p - q| (exact, to triangles)
@@ -71,7 +73,11 @@ def chamfer(pred: torch.Tensor, gt: torch.Tensor) -> dict:
 
 
 def fscore(pred: torch.Tensor, gt: torch.Tensor, tau: float = 0.01) -> dict:
-    """Precision, recall and F-score at distance tau (metres) of point sets (N, 3), (M, 3)."""
+    """Precision, recall and F-score at distance tau (metres) of point sets (N, 3), (M, 3).
+
+    Tatarchenko et al.'s definition: F = 2 P R / (P + R) with P the share of pred within tau
+    of gt and R the share of gt within tau of pred.
+    """
     d_pg, _ = nearest_distances(pred, gt)
     d_gp, _ = nearest_distances(gt, pred)
     p, r = float((d_pg < tau).double().mean()), float((d_gp < tau).double().mean())
