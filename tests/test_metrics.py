@@ -68,3 +68,16 @@ def test_occupancy_iou_of_exact_and_shrunk_sphere():
     assert exact["iou_uniform"] > 0.98 and exact["iou_near"] > 0.9
     small = M.occupancy_iou(lambda p: p.norm(dim=1) < 0.45, V, F, n=20000)
     assert small["iou_uniform"] < exact["iou_uniform"] and small["iou_near"] < 0.7
+
+
+def test_surface_distance_has_a_direction():
+    """Scan -> reconstruction ignores surface the reconstruction adds; the other way sees it."""
+    box = trimesh.creation.box((0.2, 0.2, 0.2))
+    extra = trimesh.util.concatenate([box, trimesh.creation.box((0.05, 0.05, 0.05)).apply_translation((0.5, 0, 0))])
+    t = lambda m: (torch.tensor(m.vertices, dtype=torch.float32), torch.tensor(m.faces))  # noqa: E731
+    scan, recon = t(box), t(extra)           # the reconstruction has a stray blob 0.4 m away
+    to_recon = M.surface_distance(*recon, *scan, n=4000, direction="scan_to_reconstruction")
+    to_scan = M.surface_distance(*recon, *scan, n=4000, direction="reconstruction_to_scan")
+    assert to_recon < 1e-6 < 0.01 < to_scan
+    with pytest.raises(ValueError, match="direction: expected one of"):
+        M.surface_distance(*recon, *scan, direction="both")

@@ -27,7 +27,7 @@ import torch
 from .checks import check_tensor
 
 __all__ = ["iou", "nearest_distances", "chamfer", "fscore", "normal_consistency",
-           "point_to_surface", "mesh_metrics", "occupancy_iou"]
+           "point_to_surface", "surface_distance", "mesh_metrics", "occupancy_iou"]
 
 
 def iou(occ_a: torch.Tensor, occ_b: torch.Tensor, threshold: float = 0.5) -> torch.Tensor:
@@ -102,9 +102,38 @@ def normal_consistency(pred: torch.Tensor, pred_normals: torch.Tensor, gt: torch
 
 
 def point_to_surface(points: torch.Tensor, vertices: torch.Tensor, faces: torch.Tensor) -> float:
-    """mean_p min_{q in mesh} |p - q|, exact to the triangles.  points (N, 3)."""
+    """mean_p min_{q in mesh} |p - q|, exact to the triangles.  points (N, 3).
+
+    The direction is the caller's: points of one surface to the mesh of the other. UNIF,
+    SCANimate and Neural-GIF report it from the scan to the reconstruction:
+    ``point_to_surface(scan_points, recon_vertices, recon_faces)``; see ``surface_distance``.
+    """
     from .geometry import unsigned_distance
     return float(unsigned_distance(points, vertices, faces).double().mean())
+
+
+DIRECTIONS = ("scan_to_reconstruction", "reconstruction_to_scan")
+
+
+def surface_distance(recon_vertices, recon_faces, scan_vertices, scan_faces, n: int = 20_000,
+                     direction: str = "scan_to_reconstruction", seed: int = 0) -> float:
+    """Point-to-surface distance between two meshes in one direction (metres).
+
+    scan_to_reconstruction: mean over n points sampled on the scan of the exact distance to the
+    reconstruction's triangles (UNIF, SCANimate, Neural-GIF); reconstruction_to_scan: the other
+    way. Vertices (V, 3), faces (F, 3).
+    """
+    from .geometry import sample_surface
+    if direction not in DIRECTIONS:
+        raise ValueError(f"direction: expected one of {DIRECTIONS}, got {direction!r}")
+    if direction == "scan_to_reconstruction":
+        src_v, src_f, dst_v, dst_f = scan_vertices, scan_faces, recon_vertices, recon_faces
+    else:
+        src_v, src_f, dst_v, dst_f = recon_vertices, recon_faces, scan_vertices, scan_faces
+    if len(src_f) == 0 or len(dst_f) == 0:
+        return float("inf")
+    pts, *_ = sample_surface(src_v, src_f, n, seed)
+    return point_to_surface(pts, dst_v, dst_f)
 
 
 def mesh_metrics(pred_vertices, pred_faces, gt_vertices, gt_faces, n: int = 100_000,
