@@ -1,4 +1,4 @@
-"""Reconstruction metrics with the Occupancy Networks definitions.
+"""Reconstruction metrics: the Occupancy Networks definitions, and Tatarchenko et al.'s F-score.
 
 For a predicted surface P and a ground truth G (each sampled with many
 points; 100k in the papers):
@@ -11,6 +11,8 @@ points; 100k in the papers):
 - Chamfer-L2    = (mean_p d(p, G)^2 + mean_g d(g, P)^2) / 2
 - F-score(tau)  = 2 P R / (P + R),  precision P = frac{p : d(p, G) < tau},
                   recall R = frac{g : d(g, P) < tau};  tau = 1 cm by default
+                  (Tatarchenko et al. 2019, "What do single-view 3D reconstruction
+                  networks learn?"; not an Occupancy Networks metric)
 - normal consistency = (mean_p |n_p . n_g(p)| + mean_g |n_g . n_p(g)|) / 2,
                   g(p) the nearest GT point of p (and vice versa)
 - point-to-surface = mean_{p in P} min_{q in mesh G} |p - q| (exact, to triangles)
@@ -26,7 +28,7 @@ from .checks import check_tensor
 from .geometry import bounding_box, evaluate_field, labelled_points, nearest, sample_surface, unsigned_distance
 
 __all__ = ["iou", "nearest_distances", "chamfer", "fscore", "normal_consistency",
-           "point_to_surface", "mesh_metrics", "occupancy_iou"]
+           "point_to_surface", "surface_distance", "mesh_metrics", "occupancy_iou"]
 
 
 def iou(occ_a: torch.Tensor, occ_b: torch.Tensor, threshold: float = 0.5) -> torch.Tensor:
@@ -70,7 +72,11 @@ def chamfer(pred: torch.Tensor, gt: torch.Tensor) -> dict:
 
 
 def fscore(pred: torch.Tensor, gt: torch.Tensor, tau: float = 0.01) -> dict:
-    """Precision, recall and F-score at distance tau (metres) of point sets (N, 3), (M, 3)."""
+    """Precision, recall and F-score at distance tau (metres) of point sets (N, 3), (M, 3).
+
+    Tatarchenko et al.'s definition: F = 2 P R / (P + R) with P the share of pred within tau
+    of gt and R the share of gt within tau of pred.
+    """
     d_pg, _ = nearest_distances(pred, gt)
     d_gp, _ = nearest_distances(gt, pred)
     p, r = float((d_pg < tau).double().mean()), float((d_gp < tau).double().mean())
@@ -95,8 +101,36 @@ def normal_consistency(pred: torch.Tensor, pred_normals: torch.Tensor, gt: torch
 
 
 def point_to_surface(points: torch.Tensor, vertices: torch.Tensor, faces: torch.Tensor) -> float:
-    """mean_p min_{q in mesh} |p - q|, exact to the triangles.  points (N, 3)."""
+    """mean_p min_{q in mesh} |p - q|, exact to the triangles.  points (N, 3).
+
+    The direction is the caller's: points of one surface to the mesh of the other. UNIF,
+    SCANimate and Neural-GIF report it from the scan to the reconstruction:
+    ``point_to_surface(scan_points, recon_vertices, recon_faces)``; see ``surface_distance``.
+    """
     return float(unsigned_distance(points, vertices, faces).double().mean())
+
+
+DIRECTIONS = ("scan_to_reconstruction", "reconstruction_to_scan")
+
+
+def surface_distance(recon_vertices, recon_faces, scan_vertices, scan_faces, n: int = 20_000,
+                     direction: str = "scan_to_reconstruction", seed: int = 0) -> float:
+    """Point-to-surface distance between two meshes in one direction (metres).
+
+    scan_to_reconstruction: mean over n points sampled on the scan of the exact distance to the
+    reconstruction's triangles (UNIF, SCANimate, Neural-GIF); reconstruction_to_scan: the other
+    way. Vertices (V, 3), faces (F, 3).
+    """
+    if direction not in DIRECTIONS:
+        raise ValueError(f"direction: expected one of {DIRECTIONS}, got {direction!r}")
+    if direction == "scan_to_reconstruction":
+        src_v, src_f, dst_v, dst_f = scan_vertices, scan_faces, recon_vertices, recon_faces
+    else:
+        src_v, src_f, dst_v, dst_f = recon_vertices, recon_faces, scan_vertices, scan_faces
+    if len(src_f) == 0 or len(dst_f) == 0:
+        return float("inf")
+    pts, *_ = sample_surface(src_v, src_f, n, seed)
+    return point_to_surface(pts, dst_v, dst_f)
 
 
 def mesh_metrics(pred_vertices, pred_faces, gt_vertices, gt_faces, n: int = 100_000,

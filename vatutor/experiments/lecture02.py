@@ -90,7 +90,7 @@ def model_costs(model: nn.Module, grid: torch.Tensor, n_points: int = 100_000,
             t_dec.append(time.perf_counter() - t0)
         probe = x[:, :chunk]
         if isinstance(model, IFNet):
-            width = multiscale_features(code, probe, model.delta).shape[-1] + 3
+            width = multiscale_features(code, probe, model.delta).shape[-1] + 3 * model.with_coordinates
         else:
             width = code.shape[-1] + 3
     return {"params": sum(p.numel() for p in model.parameters()), "code_bytes": memory_bytes(code),
