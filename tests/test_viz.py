@@ -44,12 +44,26 @@ def test_slice_plot_and_sliders():
     matplotlib.use("Agg")
     ax = viz.plot_slice(np.random.default_rng(0).random((20, 20)), (0, 1, 0, 1))
     assert ax.images
-    ui = viz.pose_sliders(BodyModel(), joints=("left_elbow",))
+    ui = viz.pose_sliders(BodyModel(), joints=("left_shoulder", "left_elbow"), live=False)
     image = ui.children[1]
     assert image.value[:4] == b"\x89PNG"
-    before = image.value
-    ui.children[0].children[0].children[1].value = 60.0         # bend the elbow
-    assert image.value != before
+    elbow_y = ui.children[0].children[1].children[1]
+    assert elbow_y.description == "left_elbow y"                  # full joint names
+    camera = ui.plotter.camera_position
+    before = _decode(image.value)
+    not_blank(before)
+    elbow_y.value = -90.0                                         # bend the elbow
+    after = _decode(image.value)
+    assert ui.plotter.camera_position == camera                   # a fixed camera
+    moved = (np.abs(after.astype(int) - before.astype(int)).max(-1) > 30).mean()
+    # the forearm moves (a few % of the picture), the rest of the body stays where it was
+    assert 0.002 < moved < 0.1, moved
+
+
+def _decode(png: bytes) -> np.ndarray:
+    import io
+    from PIL import Image
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
 
 
 def test_bad_input_is_named():

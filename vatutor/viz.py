@@ -96,6 +96,27 @@ def plotter(shape=(1, 1)):
     return _plotter(shape=shape)
 
 
+LIVE_BACKENDS = ("trame", "server", "client")
+
+
+def _show_kwargs(backend: str) -> dict:
+    """Options for ``Plotter.show`` in a notebook: live views start with trame's toolbar collapsed.
+
+    The open toolbar is a row of buttons across the top of the view that
+    covers heads and titles; collapsed, it is one small button in the
+    upper-left corner (click it to open the camera controls).
+    """
+    kw = dict(jupyter_backend=backend)
+    if backend in LIVE_BACKENDS:
+        kw["jupyter_kwargs"] = dict(collapse_menu=True)
+    return kw
+
+
+def _title(p, text: str) -> None:
+    """A view's title, centred on the top edge (clear of the collapsed toolbar at the left)."""
+    p.add_text(text, position="upper_edge", font_size=10, color="black")
+
+
 def _finish(p, show: bool, camera: str = "front"):
     if camera == "front":   # the body faces +Z, Y up
         p.camera_position = "xy"
@@ -103,7 +124,7 @@ def _finish(p, show: bool, camera: str = "front"):
     if not show:
         return p
     if _in_jupyter():
-        return p.show(jupyter_backend=jupyter_backend())
+        return p.show(**_show_kwargs(jupyter_backend()))
     p.show()
     return None
 
@@ -135,7 +156,7 @@ def show_mesh(vertices, faces, scalars=None, *, cmap: str = "viridis", color="#d
     else:
         p.add_mesh(mesh, color=color, **kw)
     if title:
-        p.add_text(title, font_size=10, color="black")
+        _title(p, title)
     return _finish(p, show, camera)
 
 
@@ -152,7 +173,7 @@ def show_points(points, values=None, *, cmap: str = "coolwarm", point_size: floa
     else:
         p.add_mesh(cloud, color="#3b6ea8", **kw)
     if title:
-        p.add_text(title, font_size=10, color="black")
+        _title(p, title)
     return _finish(p, show, camera)
 
 
@@ -185,7 +206,7 @@ def show_body(vertices, faces, joints=None, parents=None, *, weights=None, opaci
     if skeleton:
         _add_skeleton(p, joints, parents)
     if title:
-        p.add_text(title, font_size=10, color="black")
+        _title(p, title)
     return _finish(p, show, camera)
 
 
@@ -222,7 +243,7 @@ def side_by_side(meshes: list, titles: list | None = None, *, show: bool = True,
             show_mesh(m[0], m[1], plotter=p, show=False, camera="front",
                       color=(colors[i] if colors else "#d9b99b"))
         if titles:
-            p.add_text(titles[i], font_size=10, color="black")
+            _title(p, titles[i])
     p.link_views()
     return _finish(p, show, "none")
 
@@ -270,47 +291,91 @@ def plot_slice(values, extent, *, levels=(0.5,), cmap: str = "coolwarm", ax=None
     return ax
 
 
-def pose_sliders(body, joints=("left_shoulder", "left_elbow", "left_hip", "left_knee", "spine2"),
-                 betas: bool = True, size=(480, 480)):
-    """ipywidgets sliders for a few joints' angles (and the betas) with a live rendered image.
+SLIDER_VIEW = dict(azimuth=35.0, elevation=15.0)   # front-left, a little above
 
-    Works with any Jupyter front end (the image is re-rendered off-screen on
-    each change). Returns the widget box.
+
+def _png(rgb: np.ndarray) -> bytes:
+    import io
+    from PIL import Image
+    buf = io.BytesIO()
+    Image.fromarray(np.ascontiguousarray(rgb[..., :3])).save(buf, format="png")
+    return buf.getvalue()
+
+
+def pose_sliders(body, joints=("left_shoulder", "left_elbow", "left_hip", "left_knee", "spine2"),
+                 betas: bool = True, size=(520, 560), live: bool | None = None):
+    """ipywidgets sliders for a few joints' angles (degrees about x, y, z) and the betas, with a 3D view.
+
+    The view shows M(theta, beta) with its skeleton, coloured by the
+    skinning weights, from a fixed camera: framed once around a cube as tall
+    as the rest body (so any pose stays in frame and the body never jumps in
+    scale), seen from the front-left and a little above (``SLIDER_VIEW``) so
+    that bends towards the camera (elbow, knee) show. Each change moves the
+    mesh's vertices in place. ``live`` (default: when the kernel has trame):
+    the view is a live, rotatable trame view; otherwise a PNG re-rendered
+    off-screen on each change (any Jupyter front end). Returns the widget box;
+    ``box.plotter`` is the pyvista plotter.
     """
     import ipywidgets as w
     pv = _pv()
+    live = (_in_jupyter() and jupyter_backend() in LIVE_BACKENDS) if live is None else bool(live)
+    rest = body()
+    colors = _np(body.lbs_weights) @ part_colors(body.num_joints)
+    skin = _polydata(rest.vertices[0], body.faces)
+    skin.point_data["rgb"] = colors
+    par = _np(body.parents)
+    joints0 = _np(rest.joints[0]).astype(np.float32)
+    bones = pv.PolyData(joints0.copy(), lines=np.array([[2, k, int(par[k])] for k in range(len(par))
+                                                        if par[k] >= 0]).ravel())
+    dots = pv.PolyData(joints0.copy())
 
-    def render(pose, beta):
-        out = body(beta, pose)
-        p = pv.Plotter(off_screen=True, window_size=size)
-        p.set_background("white")
-        show_body(out.vertices[0], body.faces, out.joints[0], body.parents, weights=body.lbs_weights,
-                  plotter=p, show=False, opacity=1.0)
-        png = p.screenshot(return_img=True)
-        p.close()
-        import io
-        from PIL import Image
-        buf = io.BytesIO()
-        Image.fromarray(png).save(buf, format="png")
-        return buf.getvalue()
+    p = pv.Plotter(off_screen=not live or pv.OFF_SCREEN, window_size=size)
+    p.set_background("white")
+    # move the points of the data the actors draw (add_mesh may have copied the meshes)
+    skin = p.add_mesh(skin, scalars="rgb", rgb=True, smooth_shading=True, show_scalar_bar=False).mapper.dataset
+    bones = p.add_mesh(bones, color="#222222", line_width=4, render_lines_as_tubes=True).mapper.dataset
+    dots = p.add_mesh(dots, color="#c0392b", point_size=10, render_points_as_spheres=True).mapper.dataset
+    lo, hi = skin.points.min(0), skin.points.max(0)
+    centre, half = (lo + hi) / 2, float((hi - lo).max()) / 2
+    p.camera_position = "xy"
+    p.reset_camera(bounds=[c + s * half for c in centre for s in (-1, 1)])
+    p.camera.azimuth = SLIDER_VIEW["azimuth"]
+    p.camera.elevation = SLIDER_VIEW["elevation"]
+    p.camera.zoom(1.25)
 
-    angle = {j: [w.FloatSlider(0, min=-150, max=150, step=5, description=f"{j[:10]} {ax}",
-                               continuous_update=False, readout_format=".0f")
+    label = w.Layout(width="300px")
+    style = {"description_width": "120px"}
+    angle = {j: [w.FloatSlider(0, min=-150, max=150, step=5, description=f"{j} {ax}",
+                               continuous_update=False, readout_format=".0f", style=style, layout=label)
                  for ax in "xyz"] for j in joints}
-    shape = [w.FloatSlider(0, min=-1, max=1, step=0.1, description=n[:12], continuous_update=False)
-             for n in body.beta_names] if betas else []
-    view = w.Image(format="png", width=size[0], height=size[1])
+    shape = [w.FloatSlider(0, min=-1, max=1, step=0.1, description=n, continuous_update=False,
+                           style=style, layout=label) for n in body.beta_names] if betas else []
+    if live:
+        view = p.show(**_show_kwargs(jupyter_backend()), return_viewer=True)
+    else:
+        view = w.Image(format="png", width=size[0], height=size[1])
 
     def update(*_):
         pose = torch.zeros(1, body.num_joints, 3)
         for j, sl in angle.items():
             pose[0, body.joint_names.index(j)] = torch.tensor([s.value for s in sl]) * np.pi / 180
         beta = torch.tensor([[s.value for s in shape]]) if shape else torch.zeros(1, body.num_betas)
-        view.value = render(pose, beta)
+        with torch.no_grad():
+            out = body(beta, pose)
+        skin.points = _np(out.vertices[0]).astype(np.float32)
+        bones.points = _np(out.joints[0]).astype(np.float32)
+        dots.points = bones.points.copy()
+        if live:
+            view.viewer.update()
+        else:
+            p.render()                # screenshot() alone returns the last rendered frame
+            view.value = _png(p.screenshot(return_img=True))
 
     for s in [s for sl in angle.values() for s in sl] + shape:
         s.observe(update, names="value")
     update()
     controls = w.VBox([w.HBox(sl) for sl in angle.values()] + ([w.HBox(shape[:3]), w.HBox(shape[3:])]
                                                                  if shape else []))
-    return w.VBox([controls, view])
+    box = w.VBox([controls, view])
+    box.plotter = p
+    return box
