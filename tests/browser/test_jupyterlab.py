@@ -68,10 +68,15 @@ OPEN = """async (path) => {
 STATE = """() => {
   const w = window.jupyterapp.shell.currentWidget;
   const cells = w.content.widgets.filter(c => c.model.type === 'code');
-  const errors = [];
-  for (const c of cells) for (const o of c.model.outputs.toJSON())
+  const errors = [], reprs = [];
+  for (const c of cells) for (const o of c.model.outputs.toJSON()) {
     if (o.output_type === 'error') errors.push(c.model.id + ': ' + o.ename + ': ' + o.evalue);
-  return {status: w.sessionContext.session.kernel.status, errors,
+    const text = o.data && o.data['text/plain'] ? [].concat(o.data['text/plain']).join('') : '';
+    if (o.output_type === 'execute_result' && !(o.data && o.data['application/vnd.jupyter.widget-view+json'])
+        && /<[^>]* at 0x[0-9a-f]+>|^\[?<matplotlib|^Text\(|^<Axes/.test(text))
+      reprs.push(c.model.id + ': ' + text.slice(0, 120));
+  }
+  return {status: w.sessionContext.session.kernel.status, errors, reprs,
           done: cells.filter(c => c.model.executionCount !== null).length, total: cells.length,
           busy: cells.filter(c => c.promptNode && c.promptNode.textContent.includes('*')).length};
 }"""
@@ -181,6 +186,7 @@ def test_lecture_03_live(browser, lab, shots):
         page.screenshot(path=str(shots / "03_after_run_all.png"))
         assert not state["errors"], state["errors"]
         assert state["done"] == state["total"], state
+        assert not state["reprs"], f"stray reprs above figures: {state['reprs']}"
         ran = time.monotonic() - t0
 
         # maths rendered by MathJax, no raw $...$ left in the first cell
@@ -206,8 +212,10 @@ def test_lecture_03_live(browser, lab, shots):
         assert slider.count() == 1, "no 'left_elbow y' slider"
         slider.scroll_into_view_if_needed()
         panel = slider.locator("xpath=ancestor::div[contains(@class,'jp-OutputArea-output')][1]")
-        time.sleep(2.0)
-        pose_before = panel.screenshot()
+        assert panel.locator("iframe").count() == 1, "the sliders should drive a live 3D view"
+        live_view = panel.locator("iframe")
+        pose_before = view_png(page, live_view)
+        panel.screenshot(path=str(shots / "03_sliders_panel_before.png"))
         (shots / "03_sliders_before.png").write_bytes(pose_before)
         readout = slider.locator(".widget-readout")
         readout.click()
@@ -215,11 +223,13 @@ def test_lecture_03_live(browser, lab, shots):
         page.keyboard.type("-90")
         page.keyboard.press("Enter")
         deadline, pose_after = time.monotonic() + 30, pose_before
-        while time.monotonic() < deadline and changed(pose_before, pose_after) < 0.01:
+        while time.monotonic() < deadline and changed(pose_before, pose_after) < 0.005:
             time.sleep(1.0)
-            pose_after = panel.screenshot()
+            pose_after = live_view.screenshot()
         (shots / "03_sliders_after.png").write_bytes(pose_after)
-        assert changed(pose_before, pose_after) > 0.01, "moving the elbow slider did not change the picture"
+        panel.screenshot(path=str(shots / "03_sliders_panel_after.png"))
+        # the forearm moves (about 1% of the view); a re-framed camera would move everything
+        assert 0.005 < changed(pose_before, pose_after) < 0.1, "moving the elbow slider did not bend the arm"
 
         # a wrong rodrigues gets readable feedback from check()
         ex, chk = cell_id(ROOT / "lectures" / LECTURE, "# Exercise 03.rodrigues")
@@ -249,6 +259,7 @@ def test_training_lecture_smoke(browser, lab, shots):
         state = run_all(page, timeout=400)
         page.screenshot(path=str(shots / "training_after_run_all.png"))
         assert not state["errors"], state["errors"]
+        assert not state["reprs"], f"stray reprs above figures: {state['reprs']}"
         frames = views(page)
         assert frames.count() >= 1
         png = view_png(page, frames.nth(0))
