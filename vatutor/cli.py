@@ -22,6 +22,7 @@ SUBCOMMANDS = {
     "lectures": "vatutor.runner",
     "grade": "vatutor.grading.gradebook",
     "release": "vatutor.grading.release",
+    "site": "vatutor.site",
 }
 
 

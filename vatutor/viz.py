@@ -12,6 +12,8 @@ force headless static rendering (tests and executed notebooks).
 from __future__ import annotations
 
 import os
+import warnings
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -117,6 +119,30 @@ def _title(p, text: str) -> None:
     p.add_text(text, position="upper_edge", font_size=10, color="black")
 
 
+VIEWS_ENV = "VATUTOR_SITE_VIEWS"   # set by `vatutor site`: also export each shown view as HTML
+
+
+def _export_view(p) -> None:
+    """Write the view as a standalone rotatable HTML page (vtk.js, no kernel) and link to it.
+
+    Only when ``VATUTOR_SITE_VIEWS`` names a folder (``vatutor site`` sets it
+    to ``<site>/views/<lecture>``); the link is relative to the lecture's page.
+    """
+    folder = os.environ.get(VIEWS_ENV)
+    if not folder:
+        return
+    from IPython.display import HTML, display
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"view-{len(list(folder.glob('view-*.html'))) + 1:02d}.html"
+    exporter = getattr(getattr(p, "trame", None), "export_html", None)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        (exporter or p.export_html)(str(path))
+    display(HTML(f'<p class="vatutor-3d"><a href="views/{folder.name}/{path.name}" target="_blank">'
+                 "open this figure in 3D (drag to rotate)</a></p>"))
+
+
 def _finish(p, show: bool, camera: str = "front"):
     if camera == "front":   # the body faces +Z, Y up
         p.camera_position = "xy"
@@ -124,7 +150,10 @@ def _finish(p, show: bool, camera: str = "front"):
     if not show:
         return p
     if _in_jupyter():
-        return p.show(**_show_kwargs(jupyter_backend()))
+        backend = jupyter_backend()
+        if backend not in LIVE_BACKENDS:
+            _export_view(p)
+        return p.show(**_show_kwargs(backend))
     p.show()
     return None
 

@@ -1,0 +1,167 @@
+"""The course website: ``vatutor site --out build/site``.
+
+A static site built with Sphinx + myst-nb from executed lectures: a landing
+page with the lecture table and the Binder badge, one page per lecture with
+its outputs (maths by MathJax, matplotlib and 3D figures as images), and
+each 3D figure also as a standalone rotatable vtk.js page (no kernel),
+linked under its picture.
+
+Executed copies come from ``--executed`` (default ``build/lectures``,
+written by ``vatutor lectures run``) when they are newer than the lecture
+and were run for the site (they have their 3D pages); otherwise the lecture
+is executed now, unsolved (the released notebook: no reference solutions on
+the site), with ``VATUTOR_SITE_VIEWS`` set so that ``viz`` exports every 3D
+view. Needs the ``site`` extra (``pip install "vatutor[site]"``).
+"""
+from __future__ import annotations
+
+import html
+import json
+import shutil
+import sys
+from pathlib import Path
+
+from vatutor.runner import DEFAULT_OUT as DEFAULT_EXECUTED
+from vatutor.runner import resolve, run_lecture
+
+DEFAULT_SITE = Path("build") / "site"
+BINDER_URL = "https://mybinder.org/v2/gh/vatutor/vatutor/HEAD?urlpath=lab/tree/lectures"
+BINDER_BADGE = "https://mybinder.org/badge_logo.svg"
+VIEWS_ENV = "VATUTOR_SITE_VIEWS"   # = vatutor.viz.VIEWS_ENV (not imported: no torch here)
+
+CONF = '''# Sphinx configuration written by `vatutor site` (regenerated on every build)
+project = "vatutor"
+html_title = "vatutor: virtual humans with neural implicit functions"
+extensions = ["myst_nb"]
+nb_execution_mode = "off"            # the notebooks are executed by vatutor
+nb_output_stderr = "remove-warn"
+myst_enable_extensions = ["dollarmath", "amsmath"]
+html_theme = "alabaster"
+html_theme_options = {"page_width": "1180px", "sidebar_width": "230px"}
+html_extra_path = ["_extra"]         # _extra/views/<lecture>/view-NN.html: the 3D pages
+html_static_path = []
+exclude_patterns = ["_build", "_extra", "**.ipynb_checkpoints"]
+suppress_warnings = ["mystnb.unknown_mime_type", "myst.header"]
+'''
+
+
+def lecture_title(nb: dict) -> tuple:
+    """(title, first sentence) from a lecture's first markdown cell."""
+    text = "".join(nb["cells"][0]["source"]) if nb["cells"] else ""
+    lines = [ln.strip() for ln in text.splitlines()]
+    title = next((ln.lstrip("#").strip() for ln in lines if ln.startswith("#")), "")
+    body = " ".join(ln for ln in lines if ln and not ln.startswith(("#", "$", "*", ">", "|")))
+    first = body.split(". ")[0].rstrip(".") + "." if body else ""
+    return title, first
+
+
+def landing_page(lectures: list) -> str:
+    """index.md: the course, the Binder badge, the lecture table, the (hidden) toctree."""
+    rows = "\n".join(f"| [{html.escape(title)}]({stem}.ipynb) | {summary} |" for stem, title, summary in lectures)
+    toc = "\n".join(stem for stem, _, _ in lectures)
+    return f"""# vatutor — virtual humans with neural implicit functions, on a laptop CPU
+
+[![Binder]({BINDER_BADGE})]({BINDER_URL})
+
+A Jupyter-first course on how virtual humans are modelled: occupancy and distance fields, body
+models and linear blend skinning, articulated occupancy, backward and forward skinning, implicit
+differentiation, point-based clothing. These pages are the lectures as executed on a CPU, with
+their outputs; the exercises are left for you. Run them yourself with Binder (the badge above) or
+`pip install vatutor && vatutor start`. Under each 3D picture, a link opens the figure as a 3D view
+you can rotate in the browser.
+
+| lecture | what it is about |
+|---|---|
+{rows}
+
+```{{toctree}}
+:hidden:
+:maxdepth: 1
+
+{toc}
+```
+"""
+
+
+def _fresh(executed: Path, source: Path, views: Path) -> bool:
+    return (executed.is_file() and executed.stat().st_mtime >= source.stat().st_mtime
+            and views.is_dir() and any(views.glob("view-*.html")))
+
+
+def build_site(out: Path = DEFAULT_SITE, names=(), *, executed: Path = DEFAULT_EXECUTED,
+               rerun: bool = False, env: dict | None = None, quiet: bool = True) -> Path:
+    """Build the website into ``out`` (``out/index.html``); returns ``out``.
+
+    names: lectures as for ``vatutor lectures run`` (default: all);
+    executed: folder of executed copies, reused when fresh, else written;
+    rerun: execute every lecture again; env: extra kernel variables.
+    The Sphinx sources (and Sphinx's build folder) are ``<out>-src``. Raises RuntimeError
+    when a lecture fails to run or Sphinx fails.
+    """
+    from sphinx.cmd.build import build_main
+    out, executed = Path(out).resolve(), Path(executed).resolve()
+    src = out.with_name(out.name + "-src")
+    if src.exists():
+        shutil.rmtree(src)
+    (src / "_extra" / "views").mkdir(parents=True)
+    lectures = []
+    for path in resolve(list(names)):
+        stem = path.stem
+        views = executed / "views" / stem
+        copy = executed / f"{stem}.ipynb"
+        if rerun or not _fresh(copy, path, views):
+            if views.exists():
+                shutil.rmtree(views)
+            result = run_lecture(path, out=executed, env={VIEWS_ENV: str(views), **(env or {})})
+            if not result.ok:
+                raise RuntimeError(f"lecture {stem} failed, the site is not built:\n{result.describe()}")
+        shutil.copyfile(copy, src / f"{stem}.ipynb")
+        if views.is_dir():
+            shutil.copytree(views, src / "_extra" / "views" / stem)
+        title, summary = lecture_title(json.loads(copy.read_text()))
+        lectures.append((stem, title or stem, summary))
+    (src / "conf.py").write_text(CONF)
+    (src / "index.md").write_text(landing_page(lectures))
+    html = src / "_build" / "html"      # (myst-nb writes _build/jupyter_execute beside it)
+    args = ["-b", "html", "-E", str(src), str(html)] + (["-q"] if quiet else [])
+    if build_main(args) != 0:
+        raise RuntimeError(f"sphinx-build failed on {src}")
+    if out.exists():
+        shutil.rmtree(out)
+    shutil.copytree(html, out)
+    return out
+
+
+# ---------------------------------------------------------------- command line
+
+def register(subparsers) -> None:
+    """Add ``vatutor site`` to the ``vatutor`` command."""
+    p = subparsers.add_parser("site", help="build the course website (static HTML)",
+                              description="Build a static website of the executed lectures with "
+                                          "Sphinx + myst-nb (needs the 'site' extra).")
+    p.add_argument("names", nargs="*", metavar="NAME", help="lectures to include (default: all)")
+    p.add_argument("--out", type=Path, default=DEFAULT_SITE, metavar="DIR",
+                   help=f"folder for the website (default: {DEFAULT_SITE})")
+    p.add_argument("--executed", type=Path, default=DEFAULT_EXECUTED, metavar="DIR",
+                   help=f"executed lectures to reuse or write (default: {DEFAULT_EXECUTED})")
+    p.add_argument("--rerun", action="store_true", help="execute every lecture again")
+    p.set_defaults(run=run)
+
+
+def run(args) -> int:
+    try:
+        import myst_nb  # noqa: F401
+        import sphinx  # noqa: F401
+    except ImportError:
+        print('vatutor site: needs Sphinx and myst-nb: pip install "vatutor[site]"', file=sys.stderr)
+        return 2
+    try:
+        out = build_site(args.out, args.names, executed=args.executed, rerun=args.rerun, quiet=True)
+    except (LookupError, FileNotFoundError) as e:
+        print(f"vatutor site: {e}", file=sys.stderr)
+        return 2
+    except RuntimeError as e:
+        print(f"vatutor site: {e}", file=sys.stderr)
+        return 1
+    print(f"vatutor site: open {out / 'index.html'}")
+    return 0
