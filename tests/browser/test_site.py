@@ -82,7 +82,8 @@ def test_site_in_the_browser(site, browser, tmp_path):
             page.wait_for_load_state("load")
             assert page.url.endswith(f"{LECTURE}.html")
             loaded = page.evaluate(LOADED)
-            assert len(loaded) >= 8, loaded                          # matplotlib + 3D pictures
+            views = page.locator("p.vatutor-3d a").count()
+            assert views >= 4 and len(loaded) >= views + 1, loaded   # the 3D pictures + matplotlib
             assert all(ok for _, ok in loaded), [src for src, ok in loaded if not ok]
             assert page.locator(".math").count() > 5                 # maths kept for MathJax
             page.screenshot(path=str(tmp_path / "site_lecture.png"), full_page=False)
