@@ -72,3 +72,16 @@ def test_bad_input_is_named():
         viz.show_mesh(np.zeros((10, 2)), np.zeros((3, 3), int), show=False)
     with pytest.raises(ValueError, match="scalars: expected 10 values"):
         viz.show_mesh(np.random.rand(10, 3), np.array([[0, 1, 2]]), np.zeros(9), show=False)
+
+
+def test_look_at_orbits_about_the_target():
+    body = BodyModel()
+    target = body.v_template.mean(0)
+    p = viz.look_at(viz.show_body(body.v_template, body.faces, show=False, camera="none"), target, 2.0)
+    assert np.allclose(np.subtract(p.camera.position, p.camera.focal_point), (0, 0, 2.0), atol=1e-5)
+    viz.look_at(p, target, 2.0, azimuth=30, elevation=10)
+    offset = np.subtract(p.camera.position, p.camera.focal_point)
+    assert np.allclose(p.camera.focal_point, target.numpy(), atol=1e-5)
+    assert abs(np.linalg.norm(offset) - 2.0) < 1e-4                # same distance, orbited
+    assert offset[0] > 0.9 and offset[1] > 0.3                     # to the side and above
+    not_blank(viz.image(p))

@@ -277,12 +277,20 @@ def side_by_side(meshes: list, titles: list | None = None, *, show: bool = True,
     return _finish(p, show, "none")
 
 
-def look_at(plotter, target, distance: float = 0.8):
-    """Point the camera at target (3,) from ``distance`` metres in front (+Z), Y up."""
+def look_at(plotter, target, distance: float = 0.8, *, azimuth: float = 0.0, elevation: float = 0.0):
+    """Point the camera at target (3,) from ``distance`` metres in front (+Z), Y up.
+
+    azimuth, elevation (degrees): then orbit the camera about the target,
+    about the up axis (Y) and up-down (VTK's Camera.Azimuth / Elevation).
+    """
     t = [float(x) for x in _np(target).reshape(3)]
     plotter.camera.focal_point = t
     plotter.camera.position = (t[0], t[1], t[2] + distance)
     plotter.camera.up = (0, 1, 0)
+    if azimuth:
+        plotter.camera.azimuth = azimuth
+    if elevation:
+        plotter.camera.elevation = elevation
     return plotter
 
 
@@ -312,8 +320,10 @@ def plot_slice(values, extent, *, levels=(0.5,), cmap: str = "coolwarm", ax=None
     im = ax.imshow(v, origin="lower", extent=extent, cmap=cmap, vmin=vmin, vmax=vmax)
     if levels:
         ax.contour(v, levels=list(levels), extent=extent, colors="k", linewidths=1)
-    if colorbar:
-        plt.colorbar(im, ax=ax, fraction=0.046)
+    if colorbar:   # a few small ticks: side-by-side slices have narrow colorbars
+        bar = plt.colorbar(im, ax=ax, fraction=0.046, pad=0.03)
+        bar.ax.locator_params(nbins=5)
+        bar.ax.tick_params(labelsize=8)
     if title:
         ax.set_title(title)
     ax.set_aspect("equal")
