@@ -200,10 +200,19 @@ def test_lecture_03_live(browser, lab, shots):
         (shots / "03_view_first.png").write_bytes(before)
         assert not_blank(before) > 0.03, "the first 3D view is blank"
 
+        for k in range(1, min(frames.count(), 4)):         # the side-by-side figures show too
+            png = view_png(page, frames.nth(k))
+            (shots / f"03_view_{k + 1}.png").write_bytes(png)
+            assert not_blank(png) > 0.03, f"3D view {k + 1} is blank"
+        first.scroll_into_view_if_needed()
+
         # rotating the view changes the picture
-        drag(page, first)
-        time.sleep(3.0)
-        after = first.screenshot()
+        assert "/proxy/" in first.get_attribute("src")       # through the Jupyter server's own port
+        drag(page, first, dx=260, dy=30)
+        deadline, after = time.monotonic() + 30, before
+        while time.monotonic() < deadline and changed(before, after) < 0.02:
+            time.sleep(1.0)                                  # the still frame after the drag
+            after = first.screenshot()
         (shots / "03_view_first_dragged.png").write_bytes(after)
         assert changed(before, after) > 0.02, "dragging the 3D view did not rotate it"
 

@@ -57,15 +57,13 @@ LOADED = """() => [...document.images].filter(i => i.src.startsWith(location.ori
                  .map(i => [i.src, i.complete && i.naturalWidth > 0])"""
 
 
-def test_site_files(site):
+def test_site_in_the_browser(site, browser, tmp_path):
+    # one test (not several sharing the fixture): under pytest -n 2 each worker would build the site
     assert (site / "index.html").is_file() and (site / f"{LECTURE}.html").is_file()
     views = sorted((site / "views" / LECTURE).glob("view-*.html"))
     assert len(views) >= 4, views            # lecture 03 shows at least four 3D figures
-    page = (site / f"{LECTURE}.html").read_text()
-    assert page.count(f'href="views/{LECTURE}/view-') == len(views)
-
-
-def test_site_in_the_browser(site, browser, tmp_path):
+    html = (site / f"{LECTURE}.html").read_text()
+    assert html.count(f'href="views/{LECTURE}/view-') == len(views)
     with static_server(site) as base:
         page = browser.contexts[0].new_page()
         page.set_viewport_size({"width": 1280, "height": 900})
@@ -82,8 +80,8 @@ def test_site_in_the_browser(site, browser, tmp_path):
             page.wait_for_load_state("load")
             assert page.url.endswith(f"{LECTURE}.html")
             loaded = page.evaluate(LOADED)
-            views = page.locator("p.vatutor-3d a").count()
-            assert views >= 4 and len(loaded) >= views + 1, loaded   # the 3D pictures + matplotlib
+            assert page.locator("p.vatutor-3d a").count() == len(views)
+            assert len(loaded) >= len(views) + 1, loaded            # the 3D pictures + matplotlib
             assert all(ok for _, ok in loaded), [src for src, ok in loaded if not ok]
             assert page.locator(".math").count() > 5                 # maths kept for MathJax
             page.screenshot(path=str(tmp_path / "site_lecture.png"), full_page=False)
