@@ -65,7 +65,7 @@ OPEN = """async (path) => {
   return w.sessionContext.session ? w.sessionContext.session.kernel.name : null;
 }"""
 
-STATE = """() => {
+STATE = r"""() => {
   const w = window.jupyterapp.shell.currentWidget;
   const cells = w.content.widgets.filter(c => c.model.type === 'code');
   const errors = [], reprs = [];
