@@ -83,9 +83,13 @@ you can rotate in the browser.
 """
 
 
+SITE_RUN = ".site-run"   # written into views/<lecture>/ after a run for the site
+
+
 def _fresh(executed: Path, source: Path, views: Path) -> bool:
+    """Whether ``executed`` was run for the site (3D pages exported) after ``source`` last changed."""
     return (executed.is_file() and executed.stat().st_mtime >= source.stat().st_mtime
-            and views.is_dir() and any(views.glob("view-*.html")))
+            and (views / SITE_RUN).is_file())
 
 
 def build_site(out: Path = DEFAULT_SITE, names=(), *, executed: Path = DEFAULT_EXECUTED,
@@ -115,9 +119,10 @@ def build_site(out: Path = DEFAULT_SITE, names=(), *, executed: Path = DEFAULT_E
             result = run_lecture(path, out=executed, env={VIEWS_ENV: str(views), **(env or {})})
             if not result.ok:
                 raise RuntimeError(f"lecture {stem} failed, the site is not built:\n{result.describe()}")
+            views.mkdir(parents=True, exist_ok=True)
+            (views / SITE_RUN).write_text(f"{path.name}\n")
         shutil.copyfile(copy, src / f"{stem}.ipynb")
-        if views.is_dir():
-            shutil.copytree(views, src / "_extra" / "views" / stem)
+        shutil.copytree(views, src / "_extra" / "views" / stem, ignore=shutil.ignore_patterns(SITE_RUN))
         title, summary = lecture_title(json.loads(copy.read_text()))
         lectures.append((stem, title or stem, summary))
     (src / "conf.py").write_text(CONF)
