@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import changed, not_blank
+from browsing import changed, not_blank
 from servers import vatutor_server
 
 ROOT = Path(__file__).resolve().parents[2]

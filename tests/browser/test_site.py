@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import not_blank
+from browsing import not_blank
 from servers import free_port, stop
 
 pytestmark = pytest.mark.browser
