@@ -90,3 +90,12 @@ def test_start_refuses_a_file_as_folder(tmp_path, capsys):
     f.write_text("x")
     assert main(["start", "--dir", str(f), "--no-browser"]) == 2
     assert "is not a folder" in capsys.readouterr().err
+
+
+def test_every_lecture_says_to_rerun_after_reopening():
+    """Saved notebooks lose their live 3D views; each lecture's first cell says so."""
+    for path in shipped_lectures():
+        first = json.loads(path.read_text())["cells"][0]
+        text = "".join(first["source"])
+        assert first["cell_type"] == "markdown" and "Reopened a saved notebook?" in text, path.name
+        assert "run the cells again" in text, path.name
