@@ -44,12 +44,26 @@ def test_slice_plot_and_sliders():
     matplotlib.use("Agg")
     ax = viz.plot_slice(np.random.default_rng(0).random((20, 20)), (0, 1, 0, 1))
     assert ax.images
-    ui = viz.pose_sliders(BodyModel(), joints=("left_elbow",))
+    ui = viz.pose_sliders(BodyModel(), joints=("left_shoulder", "left_elbow"), live=False)
     image = ui.children[1]
     assert image.value[:4] == b"\x89PNG"
-    before = image.value
-    ui.children[0].children[0].children[1].value = 60.0         # bend the elbow
-    assert image.value != before
+    elbow_y = ui.children[0].children[1].children[1]
+    assert elbow_y.description == "left_elbow y"                  # full joint names
+    camera = ui.plotter.camera_position
+    before = _decode(image.value)
+    not_blank(before)
+    elbow_y.value = -90.0                                         # bend the elbow
+    after = _decode(image.value)
+    assert ui.plotter.camera_position == camera                   # a fixed camera
+    moved = (np.abs(after.astype(int) - before.astype(int)).max(-1) > 30).mean()
+    # the forearm moves (a few % of the picture), the rest of the body stays where it was
+    assert 0.002 < moved < 0.1, moved
+
+
+def _decode(png: bytes) -> np.ndarray:
+    import io
+    from PIL import Image
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
 
 
 def test_bad_input_is_named():
@@ -58,3 +72,16 @@ def test_bad_input_is_named():
         viz.show_mesh(np.zeros((10, 2)), np.zeros((3, 3), int), show=False)
     with pytest.raises(ValueError, match="scalars: expected 10 values"):
         viz.show_mesh(np.random.rand(10, 3), np.array([[0, 1, 2]]), np.zeros(9), show=False)
+
+
+def test_look_at_orbits_about_the_target():
+    body = BodyModel()
+    target = body.v_template.mean(0)
+    p = viz.look_at(viz.show_body(body.v_template, body.faces, show=False, camera="none"), target, 2.0)
+    assert np.allclose(np.subtract(p.camera.position, p.camera.focal_point), (0, 0, 2.0), atol=1e-5)
+    viz.look_at(p, target, 2.0, azimuth=30, elevation=10)
+    offset = np.subtract(p.camera.position, p.camera.focal_point)
+    assert np.allclose(p.camera.focal_point, target.numpy(), atol=1e-5)
+    assert abs(np.linalg.norm(offset) - 2.0) < 1e-4                # same distance, orbited
+    assert offset[0] > 0.9 and offset[1] > 0.3                     # to the side and above
+    not_blank(viz.image(p))

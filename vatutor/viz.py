@@ -12,6 +12,8 @@ force headless static rendering (tests and executed notebooks).
 from __future__ import annotations
 
 import os
+import warnings
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -96,6 +98,51 @@ def plotter(shape=(1, 1)):
     return _plotter(shape=shape)
 
 
+LIVE_BACKENDS = ("trame", "server", "client")
+
+
+def _show_kwargs(backend: str) -> dict:
+    """Options for ``Plotter.show`` in a notebook: live views start with trame's toolbar collapsed.
+
+    The open toolbar is a row of buttons across the top of the view that
+    covers heads and titles; collapsed, it is one small button in the
+    upper-left corner (click it to open the camera controls).
+    """
+    kw = dict(jupyter_backend=backend)
+    if backend in LIVE_BACKENDS:
+        kw["jupyter_kwargs"] = dict(collapse_menu=True)
+    return kw
+
+
+def _title(p, text: str) -> None:
+    """A view's title, centred on the top edge (clear of the collapsed toolbar at the left)."""
+    p.add_text(text, position="upper_edge", font_size=10, color="black")
+
+
+VIEWS_ENV = "VATUTOR_SITE_VIEWS"   # set by `vatutor site`: also export each shown view as HTML
+
+
+def _export_view(p) -> None:
+    """Write the view as a standalone rotatable HTML page (vtk.js, no kernel) and link to it.
+
+    Only when ``VATUTOR_SITE_VIEWS`` names a folder (``vatutor site`` sets it
+    to ``<site>/views/<lecture>``); the link is relative to the lecture's page.
+    """
+    folder = os.environ.get(VIEWS_ENV)
+    if not folder:
+        return
+    from IPython.display import HTML, display
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"view-{len(list(folder.glob('view-*.html'))) + 1:02d}.html"
+    exporter = getattr(getattr(p, "trame", None), "export_html", None)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        (exporter or p.export_html)(str(path))
+    display(HTML(f'<p class="vatutor-3d"><a href="views/{folder.name}/{path.name}" target="_blank">'
+                 "open this figure in 3D (drag to rotate)</a></p>"))
+
+
 def _finish(p, show: bool, camera: str = "front"):
     if camera == "front":   # the body faces +Z, Y up
         p.camera_position = "xy"
@@ -103,7 +150,10 @@ def _finish(p, show: bool, camera: str = "front"):
     if not show:
         return p
     if _in_jupyter():
-        return p.show(jupyter_backend=jupyter_backend())
+        backend = jupyter_backend()
+        if backend not in LIVE_BACKENDS:
+            _export_view(p)
+        return p.show(**_show_kwargs(backend))
     p.show()
     return None
 
@@ -135,7 +185,7 @@ def show_mesh(vertices, faces, scalars=None, *, cmap: str = "viridis", color="#d
     else:
         p.add_mesh(mesh, color=color, **kw)
     if title:
-        p.add_text(title, font_size=10, color="black")
+        _title(p, title)
     return _finish(p, show, camera)
 
 
@@ -152,7 +202,7 @@ def show_points(points, values=None, *, cmap: str = "coolwarm", point_size: floa
     else:
         p.add_mesh(cloud, color="#3b6ea8", **kw)
     if title:
-        p.add_text(title, font_size=10, color="black")
+        _title(p, title)
     return _finish(p, show, camera)
 
 
@@ -185,7 +235,7 @@ def show_body(vertices, faces, joints=None, parents=None, *, weights=None, opaci
     if skeleton:
         _add_skeleton(p, joints, parents)
     if title:
-        p.add_text(title, font_size=10, color="black")
+        _title(p, title)
     return _finish(p, show, camera)
 
 
@@ -222,14 +272,19 @@ def side_by_side(meshes: list, titles: list | None = None, *, show: bool = True,
             show_mesh(m[0], m[1], plotter=p, show=False, camera="front",
                       color=(colors[i] if colors else "#d9b99b"))
         if titles:
-            p.add_text(titles[i], font_size=10, color="black")
+            _title(p, titles[i])
     p.link_views()
     return _finish(p, show, "none")
 
 
-def look_at(plotter, target, distance: float = 0.8, direction=(0.0, 0.0, 1.0)):
+def look_at(plotter, target, distance: float = 0.8, direction=(0.0, 0.0, 1.0), *,
+            azimuth: float = 0.0, elevation: float = 0.0):
     """Point the camera at target (3,) from ``distance`` metres along ``direction`` (default in
-    front, +Z), Y up: position = target + distance * direction / |direction|."""
+    front, +Z), Y up: position = target + distance * direction / |direction|.
+
+    azimuth, elevation (degrees): then orbit the camera about the target,
+    about the up axis (Y) and up-down (VTK's Camera.Azimuth / Elevation).
+    """
     t = [float(x) for x in _np(target).reshape(3)]
     d = [float(x) for x in _np(direction).reshape(3)]
     n = sum(x * x for x in d) ** 0.5
@@ -238,6 +293,10 @@ def look_at(plotter, target, distance: float = 0.8, direction=(0.0, 0.0, 1.0)):
     plotter.camera.focal_point = t
     plotter.camera.position = tuple(a + distance * b / n for a, b in zip(t, d))
     plotter.camera.up = (0, 1, 0)
+    if azimuth:
+        plotter.camera.azimuth = azimuth
+    if elevation:
+        plotter.camera.elevation = elevation
     return plotter
 
 
@@ -267,55 +326,101 @@ def plot_slice(values, extent, *, levels=(0.5,), cmap: str = "coolwarm", ax=None
     im = ax.imshow(v, origin="lower", extent=extent, cmap=cmap, vmin=vmin, vmax=vmax)
     if levels:
         ax.contour(v, levels=list(levels), extent=extent, colors="k", linewidths=1)
-    if colorbar:
-        plt.colorbar(im, ax=ax, fraction=0.046)
+    if colorbar:   # a few small ticks: side-by-side slices have narrow colorbars
+        bar = plt.colorbar(im, ax=ax, fraction=0.046, pad=0.03)
+        bar.ax.locator_params(nbins=5)
+        bar.ax.tick_params(labelsize=8)
     if title:
         ax.set_title(title)
     ax.set_aspect("equal")
     return ax
 
 
-def pose_sliders(body, joints=("left_shoulder", "left_elbow", "left_hip", "left_knee", "spine2"),
-                 betas: bool = True, size=(480, 480)):
-    """ipywidgets sliders for a few joints' angles (and the betas) with a live rendered image.
+SLIDER_VIEW = dict(azimuth=35.0, elevation=15.0)   # front-left, a little above
 
-    Works with any Jupyter front end (the image is re-rendered off-screen on
-    each change). Returns the widget box.
+
+def _png(rgb: np.ndarray) -> bytes:
+    import io
+    from PIL import Image
+    buf = io.BytesIO()
+    Image.fromarray(np.ascontiguousarray(rgb[..., :3])).save(buf, format="png")
+    return buf.getvalue()
+
+
+def pose_sliders(body, joints=("left_shoulder", "left_elbow", "left_hip", "left_knee", "spine2"),
+                 betas: bool = True, size=(520, 560), live: bool | None = None):
+    """ipywidgets sliders for a few joints' angles (degrees about x, y, z) and the betas, with a 3D view.
+
+    The view shows M(theta, beta) with its skeleton, coloured by the
+    skinning weights, from a fixed camera: framed once around a cube as tall
+    as the rest body (so any pose stays in frame and the body never jumps in
+    scale), seen from the front-left and a little above (``SLIDER_VIEW``) so
+    that bends towards the camera (elbow, knee) show. Each change moves the
+    mesh's vertices in place. ``live`` (default: when the kernel has trame):
+    the view is a live, rotatable trame view; otherwise a PNG re-rendered
+    off-screen on each change (any Jupyter front end). Returns the widget box;
+    ``box.plotter`` is the pyvista plotter.
     """
     import ipywidgets as w
     pv = _pv()
+    live = (_in_jupyter() and jupyter_backend() in LIVE_BACKENDS) if live is None else bool(live)
+    rest = body()
+    colors = _np(body.lbs_weights) @ part_colors(body.num_joints)
+    skin = _polydata(rest.vertices[0], body.faces)
+    skin.point_data["rgb"] = colors
+    par = _np(body.parents)
+    joints0 = _np(rest.joints[0]).astype(np.float32)
+    bones = pv.PolyData(joints0.copy(), lines=np.array([[2, k, int(par[k])] for k in range(len(par))
+                                                        if par[k] >= 0]).ravel())
+    dots = pv.PolyData(joints0.copy())
 
-    def render(pose, beta):
-        out = body(beta, pose)
-        p = pv.Plotter(off_screen=True, window_size=size)
-        p.set_background("white")
-        show_body(out.vertices[0], body.faces, out.joints[0], body.parents, weights=body.lbs_weights,
-                  plotter=p, show=False, opacity=1.0)
-        png = p.screenshot(return_img=True)
-        p.close()
-        import io
-        from PIL import Image
-        buf = io.BytesIO()
-        Image.fromarray(png).save(buf, format="png")
-        return buf.getvalue()
+    p = pv.Plotter(off_screen=not live or pv.OFF_SCREEN, window_size=size)
+    p.set_background("white")
+    # move the points of the data the actors draw (add_mesh may have copied the meshes)
+    skin = p.add_mesh(skin, scalars="rgb", rgb=True, smooth_shading=True, show_scalar_bar=False).mapper.dataset
+    bones = p.add_mesh(bones, color="#222222", line_width=4, render_lines_as_tubes=True).mapper.dataset
+    dots = p.add_mesh(dots, color="#c0392b", point_size=10, render_points_as_spheres=True).mapper.dataset
+    lo, hi = skin.points.min(0), skin.points.max(0)
+    centre, half = (lo + hi) / 2, float((hi - lo).max()) / 2
+    p.camera_position = "xy"
+    p.reset_camera(bounds=[c + s * half for c in centre for s in (-1, 1)])
+    p.camera.azimuth = SLIDER_VIEW["azimuth"]
+    p.camera.elevation = SLIDER_VIEW["elevation"]
+    p.camera.zoom(1.25)
 
-    angle = {j: [w.FloatSlider(0, min=-150, max=150, step=5, description=f"{j[:10]} {ax}",
-                               continuous_update=False, readout_format=".0f")
+    label = w.Layout(width="300px")
+    style = {"description_width": "120px"}
+    angle = {j: [w.FloatSlider(0, min=-150, max=150, step=5, description=f"{j} {ax}",
+                               continuous_update=False, readout_format=".0f", style=style, layout=label)
                  for ax in "xyz"] for j in joints}
-    shape = [w.FloatSlider(0, min=-1, max=1, step=0.1, description=n[:12], continuous_update=False)
-             for n in body.beta_names] if betas else []
-    view = w.Image(format="png", width=size[0], height=size[1])
+    shape = [w.FloatSlider(0, min=-1, max=1, step=0.1, description=n, continuous_update=False,
+                           style=style, layout=label) for n in body.beta_names] if betas else []
+    if live:
+        view = p.show(**_show_kwargs(jupyter_backend()), return_viewer=True)
+    else:
+        view = w.Image(format="png", width=size[0], height=size[1])
 
     def update(*_):
         pose = torch.zeros(1, body.num_joints, 3)
         for j, sl in angle.items():
             pose[0, body.joint_names.index(j)] = torch.tensor([s.value for s in sl]) * np.pi / 180
         beta = torch.tensor([[s.value for s in shape]]) if shape else torch.zeros(1, body.num_betas)
-        view.value = render(pose, beta)
+        with torch.no_grad():
+            out = body(beta, pose)
+        skin.points = _np(out.vertices[0]).astype(np.float32)
+        bones.points = _np(out.joints[0]).astype(np.float32)
+        dots.points = bones.points.copy()
+        if live:
+            view.viewer.update()
+        else:
+            p.render()                # screenshot() alone returns the last rendered frame
+            view.value = _png(p.screenshot(return_img=True))
 
     for s in [s for sl in angle.values() for s in sl] + shape:
         s.observe(update, names="value")
     update()
     controls = w.VBox([w.HBox(sl) for sl in angle.values()] + ([w.HBox(shape[:3]), w.HBox(shape[3:])]
                                                                  if shape else []))
-    return w.VBox([controls, view])
+    box = w.VBox([controls, view])
+    box.plotter = p
+    return box
