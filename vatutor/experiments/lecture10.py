@@ -43,13 +43,14 @@ from ..seaming import seam_local_points
 
 __all__ = ["RUNS", "Lecture10Data", "lecture10_data", "train_runs", "reconstruct", "evaluation_table",
            "part_purity", "overlap_rate", "crack_rate", "measured_table", "unif_experiment",
-           "claims", "format_table", "CanonicalSDF", "ForwardField", "NasaField"]
+           "claims", "claim_holds", "format_table", "STEPS", "UNIF_RUNS", "Experiment", "CanonicalSDF", "ForwardField", "NasaField"]
 
 RUNS = ("UNIF", "no APS", "no bone init", "no L_lim/L_sec", "NASA R (labels)", "forward skinning")
 UNIF_RUNS = {"UNIF": {}, "no APS": {"seaming": False}, "no bone init": {"bone_init": False},
              "no L_lim/L_sec": {"weights": {"limit": 0.0, "section": 0.0}}}
 TAU = 0.01            # 1 cm
 CELL = 0.02           # marching-cubes cell (metres)
+STEPS = 200           # training steps of every run
 
 
 # ---------------------------------------------------------------- data
@@ -201,7 +202,7 @@ def train_forward_skinning_sdf(data: ScanData, steps: int, seed: int = 0, frames
 
 # ---------------------------------------------------------------- the runs
 
-def train_runs(data: Lecture10Data, steps: int = 250, seed: int = 0, runs=RUNS, functions: dict | None = None,
+def train_runs(data: Lecture10Data, steps: int = STEPS, seed: int = 0, runs=RUNS, functions: dict | None = None,
                progress: bool = True):
     """Train every run of ``runs`` for ``steps`` steps (seeded). functions: optional
     {"soft_min", "limit_losses", "seam_local_points"} to use instead of the library's (a
@@ -390,7 +391,7 @@ class Experiment(NamedTuple):
     measured: dict     # measured_table
 
 
-def unif_experiment(steps: int = 250, seed: int = 0, n_train: int = 16, n_test: int = 2,
+def unif_experiment(steps: int = STEPS, seed: int = 0, n_train: int = 16, n_test: int = 2,
                     functions: dict | None = None, progress: bool = True, runs=RUNS) -> Experiment:
     """The lecture's six runs, their evaluation table and the measured quantities (seeded)."""
     data = lecture10_data(n_train, n_test, seed=seed)
