@@ -181,7 +181,7 @@ def soft_min(part_sdf, sharpness=100.0):
 def limit_losses(values, gradients, normals):
     l_lim = values.abs().mean()
     l_sec = torch.linalg.norm(gradients - normals, dim=-1).mean()
-    return l_lim, l_sec
+    return torch.stack([l_lim, l_sec])
 ''',
     "10.seam_weights": '''# Exercise 10.seam_weights (2 points)
 def seam_weights(points, joints, self_ends, neighbour_ends, alpha, beta):

@@ -84,8 +84,7 @@ def soft_min(part_sdf: torch.Tensor, sharpness: float = SOFTMIN_SHARPNESS) -> to
     return -torch.logsumexp(-sharpness * part_sdf, -1) / sharpness
 
 
-def limit_losses(values: torch.Tensor, gradients: torch.Tensor,
-                 normals: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def limit_losses(values: torch.Tensor, gradients: torch.Tensor, normals: torch.Tensor) -> torch.Tensor:
     """UNIF's bone limit loss and section normal loss.
 
     L_lim = mean_{n, e} |d_e^(n)|,    L_sec = mean_{n, e} || grad d_e^(n) - n_e^(n) ||_2
@@ -95,12 +94,12 @@ def limit_losses(values: torch.Tensor, gradients: torch.Tensor,
         gradients: (F, E, 3) its gradient there (in the part's frame).
         normals: (F, E, 3) target section normals n_e (same frame).
     Returns:
-        L_lim and L_sec, two scalar tensors (differentiable).
+        (2,) tensor [L_lim, L_sec] (differentiable; ``lim, sec = limit_losses(...)`` unpacks it).
     """
     check_tensor("values", values, ("F", "E"))
     check_tensor("gradients", gradients, (values.shape[0], values.shape[1], 3), dtype=values.dtype)
     check_tensor("normals", normals, (values.shape[0], values.shape[1], 3), dtype=values.dtype)
-    return values.abs().mean(), (gradients - normals).norm(dim=-1).mean()
+    return torch.stack([values.abs().mean(), (gradients - normals).norm(dim=-1).mean()])
 
 
 class PartSkeleton(NamedTuple):
