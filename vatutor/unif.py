@@ -57,7 +57,7 @@ SOFTMIN_SHARPNESS = 100.0      # 1/m: k of the soft minimum (a 1 cm scale)
 SPHERE_RADIUS = 0.01           # UNIF's initial sphere radius r_0 (metres)
 OUTFIT = "wide_shirt"          # the loose outfit of the lecture's subject
 LOSS_WEIGHTS = {"surface": 10.0, "normal": 1.0, "eikonal": 0.1, "off_surface": 0.1,
-                "limit": 1.0, "section": 0.1}
+                "limit": 0.5, "section": 0.05}
 
 
 # ---------------------------------------------------------------- functional core

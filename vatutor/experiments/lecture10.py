@@ -178,11 +178,14 @@ def canonical_scans(data: ScanData, space, weights):
 
 
 def train_forward_skinning_sdf(data: ScanData, steps: int, seed: int = 0, frames_per_step: int = 2,
-                               points: int = 256, lr: float = 1e-2, progress: bool = True):
-    """Fit a canonical SDF to the canonicalised scans with the same reconstruction losses."""
+                               points: int = 256, lr: float = 1e-2, progress: bool = True,
+                               n_canonical: int = 1000):
+    """Fit a canonical SDF to the canonicalised scans (the first ``n_canonical`` points of each
+    frame) with the same reconstruction losses."""
     space = canonical_space()
     weights = default_weights(space)
-    pts, nrm = canonical_scans(data, space, weights)
+    pts, nrm = canonical_scans(data._replace(points=data.points[:, :n_canonical],
+                                             normals=data.normals[:, :n_canonical]), space, weights)
     canon = ScanData(pts, nrm, data.transforms, data.joints, data.pose)
     torch.manual_seed(seed)
     model = CanonicalSDF(space.joints[0])
@@ -223,8 +226,8 @@ def train_runs(data: Lecture10Data, steps: int = STEPS, seed: int = 0, runs=RUNS
         elif run == "NASA R (labels)":
             occ = clothed_occupancy(data.train, body, seed=seed)
             nasa = make_model("R", body, seed=seed)
-            losses[run] = train_occupancy(nasa, occ, steps, seed=seed, progress=progress, dense_parts=10.0,
-                                          desc=f"training {run}")
+            losses[run] = train_occupancy(nasa, occ, steps, poses_per_step=2, points_per_pose=384, seed=seed,
+                                          progress=progress, dense_parts=10.0, desc=f"training {run}")
             m = NasaField(nasa, UNIF(body).skeleton.part_of_joint)
         elif run == "forward skinning":
             m, losses[run] = train_forward_skinning_sdf(data.train, steps, seed, progress=progress)
@@ -281,7 +284,7 @@ def reconstruct(model, transforms: torch.Tensor, bounds: torch.Tensor, cell: flo
         return mesh_field(lambda x: model(x[None], transforms[None])[0], bounds, cell)
 
 
-def surface_metrics(vertices, faces, scan: torch.Tensor, n_p2s: int = 3000, seed: int = 0) -> dict:
+def surface_metrics(vertices, faces, scan: torch.Tensor, n_p2s: int = 2000, seed: int = 0) -> dict:
     """CD (mm, mean of both directions), F1 at 1 cm, p2s scan -> reconstruction (mm), recall at
     1 cm, of one reconstruction against the scan points (N, 3).
 
@@ -328,15 +331,17 @@ def _skinning_part(body, part_of_joint, scan: ScanData):
 
 
 @torch.no_grad()
-def part_purity(model, scan: ScanData, body: BodyModel) -> float:
-    """Share of scan points whose winning part is the part of their skinning argmax."""
+def part_purity(model, scan: ScanData, body: BodyModel, n: int = 5000) -> float:
+    """Share of scan points (the first n of each frame) whose winning part is the part of their
+    skinning argmax."""
+    scan = scan._replace(points=scan.points[:, :n], normals=scan.normals[:, :n])
     truth = _skinning_part(body, UNIF(body).skeleton.part_of_joint, scan)
     got = torch.cat([model.part_index(scan.points[i:i + 1], scan.transforms[i:i + 1]) for i in range(len(scan.points))])
     return float((got == truth).double().mean())
 
 
 @torch.no_grad()
-def overlap_rate(model, scan: ScanData, n: int = 20000, seed: int = 0) -> float:
+def overlap_rate(model, scan: ScanData, n: int = 10000, seed: int = 0) -> float:
     """Share of box points inside at least one part that are inside two or more parts."""
     many = one = 0
     for i in range(len(scan.points)):
@@ -351,9 +356,12 @@ def overlap_rate(model, scan: ScanData, n: int = 20000, seed: int = 0) -> float:
 
 
 @torch.no_grad()
-def crack_rate(model, scan: ScanData, body: BodyModel, depth: float = 0.01, band: float = 0.08) -> float:
-    """Share of scan points within ``band`` of a limb joint, moved ``depth`` inwards along their
-    normal (inside the true surface), that the model puts outside (f > 0)."""
+def crack_rate(model, scan: ScanData, body: BodyModel, depth: float = 0.01, band: float = 0.08,
+               n: int = 10000) -> float:
+    """Share of scan points (the first n of each frame) within ``band`` of a limb joint, moved
+    ``depth`` inwards along their normal (inside the true surface), that the model puts outside
+    (f > 0)."""
+    scan = scan._replace(points=scan.points[:, :n], normals=scan.normals[:, :n])
     ids = [body.joint_names.index(j) for j in LIMB_JOINTS]
     out = total = 0
     for i in range(len(scan.points)):

@@ -1,0 +1,73 @@
+"""Lecture 10's claims, in the direction the lecture states them (one seeded run of the experiment).
+
+Where a claim does not hold at this scale (13 parts, 200 steps, one synthetic subject), its test is
+marked xfail with the measured numbers in the reason; the notebook says the same.
+"""
+import math
+
+import pytest
+import torch
+
+from vatutor.experiments import lecture10 as L
+
+
+@pytest.fixture(scope="module")
+def experiment():
+    torch.set_num_threads(1)
+    return L.unif_experiment(progress=False)
+
+
+@pytest.fixture(scope="module")
+def claims(experiment):
+    return L.claims(experiment)
+
+
+def test_the_table_has_every_run_and_metric_on_both_splits(experiment):
+    assert list(experiment.table) == list(L.RUNS)
+    for run, row in experiment.table.items():
+        assert list(row) == ["test_in", "test_ood"]
+        for split, m in row.items():
+            assert set(m) == {"CD", "F1", "p2s", "recall"}
+            assert all(math.isfinite(v) for v in m.values()), (run, split, m)
+            assert 0 <= m["F1"] <= 100 and 0 <= m["recall"] <= 100
+    # a fitted model is within a few centimetres of the scans
+    assert experiment.table["UNIF"]["test_in"]["CD"] < 20
+
+
+def test_measured_quantities_are_rates(experiment):
+    for run, m in experiment.measured.items():
+        for k, v in m.items():
+            assert v is None or 0.0 <= v <= 1.0, (run, k, v)
+    assert experiment.measured["forward skinning"]["purity_in"] is None
+
+
+def test_aps_lowers_cracks_on_extrapolation(claims):
+    c = claims["aps_cracks"]
+    assert c["UNIF"] < c["no APS"], c
+
+
+@pytest.mark.xfail(reason="measured at 200 steps: CD on test_ood UNIF 7.6 mm vs no APS 6.9 mm; "
+                          "seaming does not lower the Chamfer distance at this scale", strict=False)
+def test_aps_lowers_chamfer_on_extrapolation(claims):
+    c = claims["aps_cd"]
+    assert c["UNIF"] < c["no APS"], c
+
+
+def test_without_bone_centred_init_the_partition_is_less_pure(claims):
+    c = claims["init_purity"]
+    assert c["UNIF"] > c["no bone init"], c
+
+
+def test_without_limit_and_section_losses_parts_overlap_more(claims):
+    c = claims["limits_overlap"]
+    assert c["UNIF"] < c["no L_lim/L_sec"], c
+
+
+def test_unif_matches_nasa_with_labels_in_interpolation(claims):
+    c = claims["nasa_in"]
+    assert c["UNIF"] <= 1.2 * c["NASA R (labels)"], c
+
+
+def test_unif_beats_nasa_with_labels_in_extrapolation(claims):
+    c = claims["nasa_ood"]
+    assert c["UNIF"] < c["NASA R (labels)"], c
