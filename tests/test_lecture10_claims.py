@@ -46,7 +46,7 @@ def test_aps_lowers_cracks_on_extrapolation(claims):
     assert c["UNIF"] < c["no APS"], c
 
 
-@pytest.mark.xfail(reason="measured at 200 steps: CD on test_ood UNIF 7.6 mm vs no APS 6.9 mm; "
+@pytest.mark.xfail(reason="measured at 200 steps: CD on test_ood UNIF 8.06 mm vs no APS 7.28 mm; "
                           "seaming does not lower the Chamfer distance at this scale", strict=False)
 def test_aps_lowers_chamfer_on_extrapolation(claims):
     c = claims["aps_cd"]
