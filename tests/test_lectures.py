@@ -8,8 +8,10 @@ not, so it is checked here.
 """
 from pathlib import Path
 
+import nbformat
 import pytest
 
+from test_stray_reprs import stray_reprs
 from vatutor.runner import run_lecture
 
 LECTURES = sorted((Path(__file__).resolve().parents[1] / "lectures").glob("*.ipynb"))
@@ -26,5 +28,7 @@ def test_there_are_lectures():
 def test_lecture_runs(path, solved, tmp_path):
     result = run_lecture(path, solved=solved, out=tmp_path, env=ONE_THREAD)
     assert result.ok, result.describe()
+    found = stray_reprs(nbformat.read(result.notebook, as_version=4))
+    assert not found, f"stray reprs above figures (end the line with ';'): {found}"
     assert result.peak_bytes is not None, "could not measure the kernel's peak memory"
     assert result.peak_bytes <= result.budget.memory_bytes, "; ".join(result.over_budget())

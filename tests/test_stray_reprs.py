@@ -2,22 +2,18 @@
 
 A cell whose last line returns a matplotlib artist (``ax.set_title(...)``,
 ``plt.colorbar(...)``) or another object prints its repr above the picture.
-Lecture 01 (where students met them) runs headless here and its executed
-copy is scanned; tests/browser/test_jupyterlab.py scans lectures 03 and 04
-in a live kernel. ``stray_reprs`` also scans any executed notebook:
+tests/test_lectures.py scans every executed lecture with ``stray_reprs``;
+tests/browser/test_jupyterlab.py scans lectures 03 and 04 in a live kernel. ``stray_reprs`` also scans any executed notebook:
 ``python tests/test_stray_reprs.py build/lectures/*.ipynb``.
 """
 from __future__ import annotations
 
 import re
 import sys
-from pathlib import Path
 
 import nbformat
-import pytest
 
 STRAY = re.compile(r"<[^<>\n]* at 0x[0-9a-fA-F]+>|^Text\(|^\[?<matplotlib\.|^<Axes[: ]")
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def stray_reprs(nb) -> list:
@@ -44,15 +40,6 @@ def test_the_scan_finds_reprs():
         nb.cells.append(cell)
     assert [t for _, t in stray_reprs(nb)] == ["Text(0.5, 1.0, 'the shirt')", "<matplotlib.colorbar.Colorbar at 0x7f00>",
                                               "<torch._C.Generator at 0x7fa1b2>", "[<matplotlib.lines.Line2D at 0x1>]"]
-
-
-@pytest.mark.lecture
-def test_lecture_01_prints_no_stray_reprs(tmp_path):
-    from vatutor.runner import run_lecture
-    [path] = sorted((ROOT / "lectures").glob("01_*.ipynb"))
-    result = run_lecture(path, out=tmp_path, env={"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"})
-    assert result.ok, result.describe()
-    assert not stray_reprs(nbformat.read(result.notebook, as_version=4))
 
 
 if __name__ == "__main__":
