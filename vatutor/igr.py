@@ -5,7 +5,7 @@ points x_i with normals n_i and to free-space points y_j (no labels) with
 
     L = w_s mean_i |f(x_i)|                                   (the surface is the zero set)
       + w_n mean_i (1 - <grad f(x_i), n_i> / |grad f(x_i)|)   (normals align with the gradient)
-      + w_e mean_{x in X u Y} | |grad f(x)| - 1 |             (eikonal: f is a distance)
+      + w_e (E(X) + E(Y)) / 2,  E = mean | |grad f| - 1 |    (eikonal: f is a distance)
       + w_o mean_j exp(-alpha |f(y_j)|)                       (no spurious zeros off the surface)
 
 The eikonal term |grad f| = 1 is what turns "some function that vanishes on the points" into a
@@ -45,12 +45,12 @@ def sdf_gradient(field: Callable, points: torch.Tensor):
 
 
 def eikonal_loss(gradients: torch.Tensor) -> torch.Tensor:
-    """mean | |g| - 1 | over the points.  gradients (..., N, 3) -> scalar.
+    """mean_N | |g| - 1 | per shape: gradients (..., N, 3) -> (...) (a scalar for (N, 3)).
 
     |g| = sqrt(g . g); its derivative is g / |g| (0 at g = 0, as torch.linalg.norm gives).
     """
-    check_tensor("gradients", gradients, (..., 3))
-    return (torch.linalg.norm(gradients, dim=-1) - 1).abs().mean()
+    check_tensor("gradients", gradients, (..., "N", 3))
+    return (torch.linalg.norm(gradients, dim=-1) - 1).abs().mean(-1)
 
 
 def surface_loss(values: torch.Tensor) -> torch.Tensor:
@@ -87,7 +87,7 @@ def igr_terms(field: Callable, surface: torch.Tensor, normals: torch.Tensor, fre
     f_s, g_s = sdf_gradient(field, surface)
     f_o, g_o = sdf_gradient(field, free)
     return IGRTerms(surface_loss(f_s), normal_loss(g_s, normals),
-                    0.5 * (eikonal(g_s) + eikonal(g_o)), off_surface_loss(f_o))
+                    0.5 * (eikonal(g_s).mean() + eikonal(g_o).mean()), off_surface_loss(f_o))
 
 
 def igr_loss(field: Callable, surface: torch.Tensor, normals: torch.Tensor, free: torch.Tensor,
