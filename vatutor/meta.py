@@ -243,11 +243,12 @@ def fine_tune(init: torch.Tensor, points: torch.Tensor, normals: torch.Tensor, s
 # ---------------------------------------------------------------- pose hypernetwork
 
 class PoseHyperNet(nn.Module):
-    """Pose code p (B, D) -> SIREN weights W_l(p) = W_l + A_l diag(c_l(p)) B_l, b(p) = b + d(p)
-    around frozen meta-learned weights ``base`` (P,) (MetaAvatar's hypernetwork, low rank r).
+    """Pose code p (B, D) -> SIREN weights W_l(p) = W_l + D_l + A_l diag(c_l(p)) B_l,
+    b_l(p) = b_l + e_l + d_l(p) around frozen meta-learned weights ``base`` (P,) (MetaAvatar's
+    hypernetwork; the pose-dependent part has low rank r).
 
-    The MLP g: p -> (c_0 .. c_{L-1}, d, w_out) is zero-initialised in its last layer, so every
-    pose starts at the base SIREN. forward(p) returns the weight list for ``siren_forward`` with
+    ``static`` holds the full residuals (D_l, e_l) (zero-initialised); the MLP g: p -> (c_0 ..
+    c_{L-1}, d, w_out) is zero-initialised in its last layer, so every pose starts at the base SIREN. forward(p) returns the weight list for ``siren_forward`` with
     a leading batch dimension B.
     """
 
@@ -256,6 +257,7 @@ class PoseHyperNet(nn.Module):
         super().__init__()
         self.shapes = siren_shapes(3, hidden, layers)
         self.register_buffer("base", base.detach().clone())
+        self.static = nn.Parameter(torch.zeros_like(self.base))
         g = torch.Generator().manual_seed(seed)
         dims = [3] + [hidden] * layers
         self.A = nn.ParameterList(
@@ -277,7 +279,7 @@ class PoseHyperNet(nn.Module):
         out = self.g(pose)
         c, d, w_out = out.split([L * r, L * H, H + 1], -1)
         c, d = c.reshape(B, L, r), d.reshape(B, L, H)
-        base = unflatten(self.base, self.shapes)
+        base = unflatten(self.base + self.static, self.shapes)
         weights = []
         for i in range(L):
             dW = torch.einsum("or,br,ri->boi", self.A[i], c[:, i], self.B[i])

@@ -19,7 +19,7 @@ import torch
 from ..geometry import mesh_from_field, sample_surface
 from ..igr import igr_loss, sdf_gradient
 from ..meta import (PoseHyperNet, adapt, fine_tune, hyper_sdf, meta_learn, reptile_step, siren_init,
-                    siren_layer, siren_sdf, train_pretrained, train_reptile)
+                    siren_layer, siren_sdf, siren_shapes, train_pretrained, train_reptile, unflatten)
 from ..metrics import chamfer, fscore, nearest_distances, normal_consistency
 from ..nn import MLP
 from ..skinning import blend_transforms
@@ -169,6 +169,14 @@ def _concat_field(theta, hidden, layers):
     return field_of
 
 
+def _concat_from_static(static_init, hidden, layers, pose_dim=len(FOLD_JOINTS)):
+    """The static SIREN's weights with zero first-layer columns for the pose code: f([x, p]) starts
+    as f(x), so the concatenation model starts where the others do."""
+    w = unflatten(static_init, siren_shapes(3, hidden, layers))
+    w[0] = torch.cat([w[0], torch.zeros(w[0].shape[0], pose_dim)], 1)
+    return torch.cat([t.reshape(-1) for t in w])
+
+
 def _hyper_field(model, flat):
     def field_of(codes):
         params = _unvector(model, flat)
@@ -203,7 +211,8 @@ def _posed_points(subject, flexion, points):
 
 
 def _posed_metrics(subject, flexion, points, normals, seed):
-    """Posed CD-L1 (mm) and NC overall and in the fold bands, against the folded, posed GT."""
+    """Posed CD-L1 (mm) and NC against the folded, posed GT, and in the fold bands (from the GT
+    side: completeness of the GT band points, mm, and NC there with the nearest predicted normal)."""
     from ..subjects import folded_vertices, posed_vertices
     if points is None:
         return {"cd_mm": float("inf"), "nc": 0.0, "band_cd_mm": float("inf"), "band_nc": 0.0}
@@ -214,12 +223,8 @@ def _posed_metrics(subject, flexion, points, normals, seed):
     pred_n = torch.nn.functional.normalize((R @ normals[..., None])[..., 0], dim=-1)
     out = {"cd_mm": 1000 * chamfer(pred, gt)["chamfer_l1"], "nc": normal_consistency(pred, pred_n, gt, gt_n)}
     d_gp, i_gp = nearest_distances(gt[band], pred)
-    d_pg, i_pg = nearest_distances(pred, gt)
-    in_band = band[i_pg]
-    out["band_cd_mm"] = 1000 * 0.5 * (float(d_gp.mean()) + float(d_pg[in_band].mean()))
-    a = (gt_n[band].double() * pred_n[i_gp].double()).sum(-1).abs().mean()
-    b = (pred_n[in_band].double() * gt_n[i_pg[in_band]].double()).sum(-1).abs().mean()
-    out["band_nc"] = float((a + b) / 2)
+    out["band_cd_mm"] = 1000 * float(d_gp.mean())
+    out["band_nc"] = float((gt_n[band].double() * pred_n[i_gp].double()).sum(-1).abs().mean())
     return out
 
 
@@ -227,12 +232,13 @@ def pose_experiment(seed: int = 0, n_train: int = 8, train_poses: int = 4, test_
                     test_poses: int = 2, hidden: int = 64, layers: int = 3, outer_steps: int = 40,
                     inner_steps: int = 5, inner_lr: float = 1e-3, epsilon: float = 0.5, lr: float = 1e-3,
                     steps: int = 100, rank: int = 4, n_points: int = 800, static_init=None,
-                    progress: bool = True) -> dict:
+                    pose_lr: float | None = None, progress: bool = True) -> dict:
     """Experiment B: which pose conditioning gets the folds of unseen poses.
 
     Training subjects are scanned in ``train_poses`` random flexions each; three models are
     meta-learned with Reptile over them (static: the experiment-A init ``static_init``, or one
-    trained here; concat: a SIREN on (x, p); hyper: a PoseHyperNet around the static init).
+    trained here; concat: a SIREN on (x, p) that starts as the static one, zero weights on p;
+    hyper: a PoseHyperNet around the static init).
     Each is fine-tuned ``steps`` Adam steps on ``test_frames`` depth-view frames of an unseen
     subject (the hypernetwork alone for "hyper") and evaluated, posed, on ``test_poses``
     unseen flexions. Returns {"metrics": {model: mean metrics}, "train_seconds": {...}}.
@@ -249,7 +255,7 @@ def pose_experiment(seed: int = 0, n_train: int = 8, train_poses: int = 4, test_
                                     layers, seed=seed, progress=progress)
     times["static"] = cpu_seconds() - t
     t = cpu_seconds()
-    concat = meta_learn(siren_init(3 + len(FOLD_JOINTS), hidden, layers, seed),
+    concat = meta_learn(_concat_from_static(static_init, hidden, layers),
                         lambda th, s, g: _pose_loss(_concat_field(th, hidden, layers), *data[s], codes[s],
                                                     n_points, g),
                         n_train, outer_steps, 2, inner_steps, inner_lr, epsilon, seed, progress=progress,
@@ -271,16 +277,17 @@ def pose_experiment(seed: int = 0, n_train: int = 8, train_poses: int = 4, test_
     obs = torch.stack([v.points[:n_obs] for v in views]), torch.stack([v.normals[:n_obs] for v in views])
     obs_codes = pose_code(frame_flex)
     g = torch.Generator().manual_seed(seed)
+    pose_lr = lr if pose_lr is None else pose_lr
     static_of = lambda th: lambda codes: lambda x: siren_sdf(th, x, hidden, layers)  # noqa: E731
     fitted = {
         "static": (static_of, adapt(static_init, lambda th, k: _pose_loss(static_of(th), *obs, obs_codes,
                                                                          n_points, g), steps, lr)[0]),
         "concat": (lambda th: _concat_field(th, hidden, layers),
                    adapt(concat, lambda th, k: _pose_loss(_concat_field(th, hidden, layers), *obs, obs_codes,
-                                                          n_points, g), steps, lr)[0]),
+                                                          n_points, g), steps, pose_lr)[0]),
         "hyper": (lambda th: _hyper_field(hyper, th),
                   adapt(hyper_meta, lambda th, k: _pose_loss(_hyper_field(hyper, th), *obs, obs_codes,
-                                                             n_points, g), steps, lr)[0]),
+                                                             n_points, g), steps, pose_lr)[0]),
     }
     test_flex = random_flexions(test_poses, seed + 4000, 100.0)
     metrics, fields = {}, {}
@@ -299,7 +306,7 @@ def pose_experiment(seed: int = 0, n_train: int = 8, train_poses: int = 4, test_
 
 
 def format_pose(result: dict) -> str:
-    lines = [f"{'model':<8}{'posed CD mm':>12}{'NC':>7}{'band CD mm':>12}{'band NC':>9}"]
+    lines = [f"{'model':<8}{'posed CD mm':>12}{'NC':>7}{'band comp mm':>12}{'band NC':>9}"]
     for name, m in result["metrics"].items():
         lines.append(f"{name:<8}{m['cd_mm']:>12.2f}{m['nc']:>7.3f}{m['band_cd_mm']:>12.2f}{m['band_nc']:>9.3f}")
     return "\n".join(lines)
