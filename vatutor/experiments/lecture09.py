@@ -232,7 +232,7 @@ def pose_experiment(seed: int = 0, n_train: int = 8, train_poses: int = 4, test_
                     test_poses: int = 2, hidden: int = 64, layers: int = 3, outer_steps: int = 40,
                     inner_steps: int = 5, inner_lr: float = 1e-3, epsilon: float = 0.5, lr: float = 1e-3,
                     steps: int = 100, rank: int = 4, n_points: int = 800, static_init=None,
-                    pose_lr: float | None = None, progress: bool = True) -> dict:
+                    pose_lr: float = 3e-4, progress: bool = True) -> dict:
     """Experiment B: which pose conditioning gets the folds of unseen poses.
 
     Training subjects are scanned in ``train_poses`` random flexions each; three models are
@@ -277,7 +277,6 @@ def pose_experiment(seed: int = 0, n_train: int = 8, train_poses: int = 4, test_
     obs = torch.stack([v.points[:n_obs] for v in views]), torch.stack([v.normals[:n_obs] for v in views])
     obs_codes = pose_code(frame_flex)
     g = torch.Generator().manual_seed(seed)
-    pose_lr = lr if pose_lr is None else pose_lr
     static_of = lambda th: lambda codes: lambda x: siren_sdf(th, x, hidden, layers)  # noqa: E731
     fitted = {
         "static": (static_of, adapt(static_init, lambda th, k: _pose_loss(static_of(th), *obs, obs_codes,
