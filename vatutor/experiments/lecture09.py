@@ -91,7 +91,7 @@ def random_flexions(n: int, seed: int, high_deg: float = 90.0) -> torch.Tensor:
 def static_experiment(seed: int = 0, n_train: int = 16, n_test: int = 2, hidden: int = 64,
                       layers: int = 3, outer_steps: int = 200, inner_steps: int = 5,
                       inner_lr: float = 1e-3, epsilon: float = 0.5, lr: float = 1e-3, n_points: int = 500,
-                      snapshots=(0, 10, 20, 50, 100), step: Callable = reptile_step,
+                      snapshots=(0, 20, 50, 100), step: Callable = reptile_step,
                       eikonal: Callable | None = None, progress: bool = True) -> dict:
     """Experiment A: which initialisation adapts fastest to a few depth views of a new subject.
 
@@ -305,9 +305,9 @@ def pose_experiment(seed: int = 0, n_train: int = 8, train_poses: int = 4, test_
 
 
 def format_pose(result: dict) -> str:
-    lines = [f"{'model':<8}{'posed CD mm':>12}{'NC':>7}{'band comp mm':>12}{'band NC':>9}"]
+    lines = [f"{'model':<8}{'posed CD mm':>12}{'NC':>7}{'band comp mm':>14}{'band NC':>9}"]
     for name, m in result["metrics"].items():
-        lines.append(f"{name:<8}{m['cd_mm']:>12.2f}{m['nc']:>7.3f}{m['band_cd_mm']:>12.2f}{m['band_nc']:>9.3f}")
+        lines.append(f"{name:<8}{m['cd_mm']:>12.2f}{m['nc']:>7.3f}{m['band_cd_mm']:>14.2f}{m['band_nc']:>9.3f}")
     return "\n".join(lines)
 
 
