@@ -46,7 +46,7 @@ from .skinning import (ForwardSkinning, VoxelWeights, bake_body_weights, distinc
 __all__ = ["fit_gaussian", "gaussian_codes", "shape_warp", "code_prior", "gan_losses",
            "conditional_occupancy", "generate_occupancy", "ConditionalOccupancy", "N_FREQS"]
 
-N_FREQS = 3          # gamma(x): 3 frequencies, 3 * 7 = 21 inputs
+N_FREQS = 5          # gamma(x): 5 frequencies, 3 * 11 = 33 inputs
 
 
 # ---------------------------------------------------------------- functional core
@@ -123,15 +123,15 @@ def gan_losses(real_logits: torch.Tensor, fake_logits: torch.Tensor) -> tuple[to
 def conditional_occupancy(points: torch.Tensor, codes: torch.Tensor, W0: torch.Tensor, b0: torch.Tensor,
                           W1: torch.Tensor, b1: torch.Tensor, W2: torch.Tensor, b2: torch.Tensor):
     """O(x, z): h_0 = [gamma(x), z], h_1 = softplus(W0 h_0 + b0), h_2 = softplus(W1 h_1 + b1),
-    [logit, f] = W2 h_2 + b2; gamma = ``vatutor.nn.positional_encoding(x, 3)``.
+    [logit, f] = W2 h_2 + b2; gamma = ``vatutor.nn.positional_encoding(x, 5)``.
 
-    points (N, 3) template points; codes (M, D), one per person; W0 (H, 21 + D), b0 (H,),
+    points (N, 3) template points; codes (M, D), one per person; W0 (H, 33 + D), b0 (H,),
     W1 (H, H), b1 (H,), W2 (1 + F, H), b2 (1 + F,).
     Returns logits (M, N) and features (M, N, F).
     """
     check_tensor("points", points, ("N", 3))
     check_tensor("codes", codes, ("M", "D"), dtype=points.dtype)
-    g = positional_encoding(points, N_FREQS)                                   # (N, 21)
+    g = positional_encoding(points, N_FREQS)                                   # (N, 33)
     M, N = codes.shape[0], points.shape[0]
     h = torch.cat([g[None].expand(M, -1, -1), codes[:, None].expand(-1, N, -1)], -1)
     sp = nn.functional.softplus
@@ -164,11 +164,11 @@ def generate_occupancy(train_codes: torch.Tensor, eps: torch.Tensor, points: tor
 class ConditionalOccupancy(nn.Module):
     """O(x, z) -> (logit, f) with its weights as plain tensors (``conditional_occupancy``).
 
-    in: gamma(x) (21) and z (D); hidden H; out 1 + F. ``weights()`` returns
+    in: gamma(x) (33) and z (D); hidden H; out 1 + F. ``weights()`` returns
     (W0, b0, W1, b1, W2, b2) for the functional form (and the lecture's capstone).
     """
 
-    def __init__(self, code_dim: int = 8, hidden: int = 96, features: int = 8, seed: int = 0):
+    def __init__(self, code_dim: int = 8, hidden: int = 64, features: int = 8, seed: int = 0):
         super().__init__()
         g = torch.Generator().manual_seed(seed)
         d_in = 3 * (2 * N_FREQS + 1) + code_dim
@@ -222,7 +222,7 @@ def random_outfit(name: str, generator: torch.Generator) -> Outfit:
 
 
 def wrinkle_heights(points: torch.Tensor, directions: torch.Tensor, phases: torch.Tensor,
-                    amplitude: float = 0.004, wavelength: float = 0.06) -> torch.Tensor:
+                    amplitude: float = 0.004, wavelength: float = 0.08) -> torch.Tensor:
     """Random-phase wrinkles: h(p) = a / sqrt(K) sum_k sin(2 pi <d_k, p> / lambda + phi_k).
 
     points (N, 3); directions (K, 3) unit; phases (K,)  ->  (N,) heights (metres).
@@ -348,8 +348,8 @@ def make_shape_spaces(body: BodyModel, shapes) -> list:
 
 # ---------------------------------------------------------------- training
 
-def train_gdna(data: ScanData, warp: bool = True, steps: int = 300, scans_per_step: int = 4,
-               points_per_scan: int = 384, code_dim: int = 8, hidden: int = 96, lr: float = 4e-3,
+def train_gdna(data: ScanData, warp: bool = True, steps: int = 500, scans_per_step: int = 4,
+               points_per_scan: int = 256, code_dim: int = 8, hidden: int = 64, lr: float = 1e-2,
                prior: float = 1e-3, seed: int = 0, progress: bool = True, desc: str = "gDNA occupancy") -> Field:
     """Auto-decode O(x, z) and one code z_s per subject from posed occupancy samples:
 
