@@ -31,6 +31,7 @@ from typing import NamedTuple
 import torch
 from torch import nn
 
+from scipy.spatial import cKDTree
 from tqdm.auto import tqdm
 
 from .body import BodyModel
@@ -90,14 +91,15 @@ def shape_warp(points: torch.Tensor, shaped_vertices: torch.Tensor, offsets: tor
     check_tensor("offsets", offsets, (shaped_vertices.shape[0], 3), dtype=points.dtype)
     if not 1 <= k <= shaped_vertices.shape[0]:
         raise ValueError(f"k: expected 1 <= k <= V = {shaped_vertices.shape[0]}, got {k}")
-    out = []
-    for s in range(0, len(points), 8192):                     # chunks: (n, V) distances
-        p = points[s:s + 8192]
-        d, idx = torch.cdist(p, shaped_vertices).topk(k, dim=1, largest=False)
-        a = 1.0 / d.clamp_min(1e-8)
-        a = a / a.sum(1, keepdim=True)
-        out.append(p - (a[..., None] * offsets[idx]).sum(1))
-    return torch.cat(out) if out else points.clone()
+    if len(points) == 0:
+        return points.clone()
+    tree = cKDTree(shaped_vertices.detach().double().numpy())         # the k nearest, by a k-d tree
+    _, idx = tree.query(points.detach().double().numpy(), k=k)
+    idx = torch.as_tensor(idx, dtype=torch.long).reshape(len(points), k)
+    d = (points[:, None, :] - shaped_vertices[idx]).norm(dim=-1)
+    a = 1.0 / d.clamp_min(1e-8)
+    a = a / a.sum(1, keepdim=True)
+    return points - (a[..., None] * offsets[idx]).sum(1)
 
 
 def code_prior(codes: torch.Tensor, sigma: float = 1.0) -> torch.Tensor:
@@ -374,7 +376,8 @@ def train_gdna(data: ScanData, warp: bool = True, steps: int = 500, scans_per_st
         x = x_all[s[:, None], p[:, None], i]                                  # (b, n, I, 3)
         valid = data.candidates.valid[s[:, None], p[:, None], i]
         z = codes[s][:, None, None].expand(-1, points_per_scan, I, -1)
-        occ = torch.sigmoid(net.paired(x.reshape(-1, 3), z.reshape(-1, code_dim))).reshape(valid.shape)
+        logits = net.paired(x[valid], z[valid])                              # only the distinct valid roots
+        occ = torch.zeros(valid.shape).masked_scatter(valid, torch.sigmoid(logits))
         o = soft_max_occupancy(occ, valid).clamp(1e-5, 1 - 1e-5)
         target = data.labels[s[:, None], p[:, None], i]
         return nn.functional.binary_cross_entropy(o, target) + prior * code_prior(codes)

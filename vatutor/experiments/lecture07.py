@@ -1,0 +1,218 @@
+"""Lecture 07's seeded experiments: gDNA and SMPLicit in miniature.
+
+Each function returns plain numbers (and the trained models, for pictures); the notebook prints
+them and tests/test_lecture07_claims.py checks the direction of every claim.
+
+1. ``gdna_experiment``: posed IoU in test_in vs test_ood poses (forward skinning generalises);
+   a held-out body shape with and without the shape warp; held-out outfits: the minimum matching
+   distance of sampled people vs the mean code.
+2. ``detail_experiment``: L1 vs adversarial detail (high-frequency energy, variation with z_d,
+   normal error).
+3. ``smplicit_experiment``: one cloth network for all cuts vs one per cut; z_cut interpolation
+   (sleeve length); z_style (offset from the body); fitting codes to silhouettes.
+"""
+from __future__ import annotations
+
+import functools
+import itertools
+
+import torch
+
+from ..body import BodyModel
+from ..detail import detail_maps, detail_scores, train_detail
+from ..generative import (HELD_OUT_SHAPE, TRAIN_SHAPES, Field, dressed_mesh, generate_occupancy,
+                          make_scan_data, make_shape_spaces, posed_iou, random_outfit, train_gdna)
+from ..geometry import bounding_box, grid_points, mesh_from_field, sample_surface
+from ..metrics import chamfer, nearest_distances
+from ..poses import named_pose, split
+from ..skinning import forward_lbs, relative_transforms
+from ..smplicit import (CUTS, HELD_OUT, STYLES, body_offset, garment_data, garment_points, sleeve_length,
+                        surface_scores, train_cloth)
+
+__all__ = ["gdna_setup", "gdna_experiment", "canonical_person", "pose_person", "detail_experiment",
+           "smplicit_experiment", "format_table"]
+
+
+@functools.lru_cache(maxsize=2)
+def _body() -> BodyModel:
+    return BodyModel()
+
+
+def gdna_setup(seed: int = 0, n_poses: int = 3, n_points: int = 1500) -> dict:
+    """The data: 3 training shapes x 4 outfits (12 subjects) in ``n_poses`` training poses, plus a
+    held-out shape and 2 held-out outfits. Returns {"body", "spaces" (4, the last held out),
+    "outfits" (6, the last 2 held out), "subject_shape", "subject_outfit", "data"}."""
+    body = _body()
+    spaces = make_shape_spaces(body, TRAIN_SHAPES + (HELD_OUT_SHAPE,))
+    g = torch.Generator().manual_seed(seed)
+    outfits = [random_outfit(f"outfit {k}", g) for k in range(6)]
+    subject_shape = [s for s in range(3) for _ in range(4)]
+    subject_outfit = [o for _ in range(3) for o in range(4)]
+    data = make_scan_data(body, spaces, subject_shape, [outfits[o] for o in subject_outfit],
+                          split("train", n_poses, seed=seed), n_points, seed)
+    return {"body": body, "spaces": spaces, "outfits": outfits, "subject_shape": subject_shape,
+            "subject_outfit": subject_outfit, "data": data}
+
+
+def canonical_person(field: Field, body: BodyModel, code: torch.Tensor, resolution: int = 40,
+                     train_codes: torch.Tensor | None = None, eps: torch.Tensor | None = None):
+    """Marching cubes of O(x, z) in the template's star pose (occupancy 0 farther than 8 cm from
+    the body: outside the region the scans' roots cover, the network is unconstrained).
+    Either a code (D,), or train_codes and one eps (1, D) through ``generate_occupancy``."""
+    v = body(None, named_pose("star")).vertices[0]
+    box = bounding_box(v, 0.05)
+    weights = field.network.weights()
+    anchors = v[::50]                     # the template's own warp is the identity: any vertices do
+    zero = torch.zeros_like(anchors)
+
+    def occ(x):
+        with torch.no_grad():
+            if eps is None:
+                o = torch.sigmoid(field.network(x, code[None])[0][0])
+            else:
+                o = generate_occupancy(train_codes, eps, x, anchors, zero, *weights)[0]
+            near = nearest_distances(x, v)[0].to(o.dtype) < 0.08
+        return o * near
+
+    return mesh_from_field(occ, box, resolution, chunk=16384)
+
+
+def pose_person(vertices: torch.Tensor, body: BodyModel, space, pose: torch.Tensor) -> torch.Tensor:
+    """Pose a canonical (star) mesh with forward skinning: x' = sum_k w_k(x) B_k x, w the body's
+    baked weights of that shape, B_k relative to the star pose.  (V', 3), pose (J, 3) -> (V', 3)."""
+    out = body(space.betas[None], pose[None])
+    T = relative_transforms(out.transforms, space.transforms)
+    return forward_lbs(vertices[None], space.skinning.weights(vertices)[None], T)[0]
+
+
+def _mmd(field, body, codes, held_out, n_samples, resolution, seed):
+    """Chamfer-L1 (cm) of K sampled people and of the mean code to each held-out outfit."""
+    eps = torch.randn(n_samples, codes.shape[1], generator=torch.Generator().manual_seed(seed))
+    gts = []
+    for fit in held_out:
+        verts, faces = dressed_mesh(body, torch.zeros(body.num_betas), named_pose("star")[0], fit)
+        gts.append(sample_surface(verts, faces, 4000, seed)[0])
+
+    def cds(mesh):
+        if len(mesh[1]) == 0:
+            return [float("inf")] * len(gts)
+        pts = sample_surface(*mesh, 4000, seed)[0]
+        return [100 * chamfer(pts, gt)["chamfer_l1"] for gt in gts]
+
+    sampled = [cds(canonical_person(field, body, None, resolution, codes, eps[k:k + 1])) for k in range(n_samples)]
+    mean = cds(canonical_person(field, body, codes.mean(0), resolution))
+    per_outfit = [min(s[o] for s in sampled) for o in range(len(gts))]
+    return {"mmd_samples_cm": sum(per_outfit) / len(per_outfit), "mean_code_cm": sum(mean) / len(mean),
+            "samples_cm": sampled}
+
+
+def gdna_experiment(seed: int = 0, steps: int = 500, n_eval: int = 2000, n_samples: int = 6,
+                    resolution: int = 36, setup: dict | None = None, progress: bool = True) -> dict:
+    """The three gDNA claims, seeded. Returns {"table": {...numbers...}, "fields": {"warp", "no_warp"},
+    "setup": gdna_setup(...)}.
+
+    - iou_test_in / iou_test_ood: near-surface posed IoU of 3 training subjects (one per shape)
+      in 2 unseen in-distribution poses / 2 out-of-distribution poses (warp model);
+    - iou_new_shape_warp / _no_warp: the held-out shape in each training outfit, with the mean code
+      of that outfit's training subjects, in 1 test_in pose;
+    - mmd_samples_cm / mean_code_cm: held-out outfits (template shape, star pose): the smallest
+      Chamfer-L1 over n_samples sampled people vs the mean code's, averaged over the outfits.
+    """
+    s = setup if setup is not None else gdna_setup(seed)
+    body, spaces, outfits, data = s["body"], s["spaces"], s["outfits"], s["data"]
+    fields = {name: train_gdna(data, warp=warp, steps=steps, seed=seed, progress=progress, desc=name)
+              for name, warp in (("warp", True), ("no_warp", False))}
+    f = fields["warp"]
+    test_in, test_ood = split("test_in", 2, seed=seed), split("test_ood", 2, seed=seed)
+    subjects = [0, 5, 10]
+    ious = {}
+    for name, poses in (("in", test_in), ("ood", test_ood)):
+        vals = []
+        for k in subjects:
+            sp = spaces[s["subject_shape"][k]]
+            vals.append(posed_iou(f, body, sp, sp.betas, outfits[s["subject_outfit"][k]], f.codes[k], poses,
+                                  n_eval, seed))
+        ious[name] = sum(vals) / len(vals)
+    new = spaces[3]
+    shape_iou = {}
+    for name, fld in fields.items():
+        vals = []
+        for o in range(4):
+            z = fld.codes[torch.tensor(s["subject_outfit"]) == o].mean(0)
+            vals.append(posed_iou(fld, body, new, new.betas, outfits[o], z, test_in[:1], n_eval, seed))
+        shape_iou[name] = sum(vals) / len(vals)
+    mmd = _mmd(f, body, f.codes, outfits[4:], n_samples, resolution, seed)
+    table = {"iou_test_in": ious["in"], "iou_test_ood": ious["ood"],
+             "iou_new_shape_warp": shape_iou["warp"], "iou_new_shape_no_warp": shape_iou["no_warp"],
+             "mmd_samples_cm": mmd["mmd_samples_cm"], "mean_code_cm": mmd["mean_code_cm"]}
+    return {"table": table, "fields": fields, "setup": s, "samples_cm": mmd["samples_cm"]}
+
+
+def detail_experiment(seed: int = 0, steps: int = 200, n_train: int = 48, n_test: int = 16,
+                      field: Field | None = None, progress: bool = True) -> dict:
+    """L1 vs GAN detail on held-out maps (``detail.detail_scores``). With a gDNA field, the
+    generator also sees its features f at each texel (mean code). Returns {"table": {"l1": {...},
+    "gan": {...}}, "models", "train", "test"}."""
+    train, test = detail_maps(n_train, seed=seed), detail_maps(n_test, seed=seed + 1)
+    feats = None
+    if field is not None:
+        with torch.no_grad():
+            feats = field.network(train.points, field.codes.mean(0)[None])[1][0]
+    models, table = {}, {}
+    for mode in ("l1", "gan"):
+        models[mode] = train_detail(train, mode, steps, features=feats, seed=seed, progress=progress)
+        table[mode] = detail_scores(models[mode], test, seed=seed, features=feats)
+    return {"table": table, "models": models, "train": train, "test": test, "features": feats}
+
+
+def smplicit_experiment(seed: int = 0, steps: int = 1000, per_cut_steps: int = 500, n: int = 4500,
+                        n_interp: int = 5, progress: bool = True) -> dict:
+    """The SMPLicit claims, seeded (see the module docstring). Returns {"table": {...},
+    "sleeve": [(t, length)], "style": [(t, offset, sleeve)], "model", "data"}.
+
+    - one_cd_cm / one_f1 vs per_cut_cd_cm / per_cut_f1: the 4 "regular" garments reconstructed
+      by the network trained on all garments vs one network per cut (trained on that cut's styles);
+    - sleeve: sleeve length (m) along z_cut = (1-t) E(sleeveless) + t E(long), style "regular";
+    - style: body offset and sleeve length along z_style from "tight" to "loose", cut "elbow".
+    """
+    body = _body()
+    combos = [c for c in itertools.product(CUTS, STYLES) if c not in HELD_OUT]
+    data = garment_data(body, combos, n, seed)
+    model = train_cloth(data, steps, lr=5e-3, seed=seed, progress=progress, desc="cloth UDF (all cuts)")
+    zc = model.cut_code(data.coverage)
+    index = {c: k for k, c in enumerate(combos)}
+    one, per = [], []
+    for cut in CUTS:
+        k = index[(cut, "regular")]
+        one.append(surface_scores(garment_points(model, data, zc[k], model.style[k], seed=seed), data.garments[k]))
+        ks = [index[c] for c in combos if c[0] == cut]
+        sub = data._replace(points=data.points[ks], features=data.features[ks], distances=data.distances[ks],
+                            coverage=data.coverage[ks], garments=tuple(data.garments[i] for i in ks))
+        m = train_cloth(sub, per_cut_steps, lr=5e-3, seed=seed, progress=progress, desc=f"cloth UDF ({cut})")
+        j = ks.index(k)
+        per.append(surface_scores(garment_points(m, sub, m.cut_code(sub.coverage)[j], m.style[j], seed=seed),
+                                  data.garments[k]))
+    mean = lambda rows, key: sum(r[key] for r in rows) / len(rows)  # noqa: E731
+    sleeve = []
+    a, b = zc[index[("sleeveless", "regular")]], zc[index[("long", "regular")]]
+    st = model.style[index[("long", "regular")]]
+    for t in torch.linspace(0, 1, n_interp).tolist():
+        pts = garment_points(model, data, (1 - t) * a + t * b, st, seed=seed)
+        sleeve.append((t, sleeve_length(pts, body)))
+    style = []
+    sa, sb = model.style[index[("elbow", "tight")] if ("elbow", "tight") in index else index[("long", "tight")]], \
+        model.style[index[("elbow", "loose")]]
+    ze = zc[index[("elbow", "loose")]]
+    for t in (0.0, 0.5, 1.0):
+        pts = garment_points(model, data, ze, (1 - t) * sa + t * sb, seed=seed)
+        style.append((t, body_offset(pts, body), sleeve_length(pts, body)))
+    truth = [(c, sleeve_length(data.garments[index[(c, "regular")]].vertices, body)) for c in CUTS]
+    table = {"one_cd_cm": mean(one, "cd_l1_cm"), "one_f1": mean(one, "f1cm"),
+             "per_cut_cd_cm": mean(per, "cd_l1_cm"), "per_cut_f1": mean(per, "f1cm")}
+    return {"table": table, "sleeve": sleeve, "style": style, "true_sleeve": truth, "model": model, "data": data}
+
+
+def format_table(table: dict) -> str:
+    """A {name: number} table as aligned text."""
+    w = max(len(k) for k in table)
+    return "\n".join(f"{k:<{w}s}  {v:8.3f}" for k, v in table.items())
