@@ -163,10 +163,12 @@ def generate_maps(gen: DetailGenerator, data: DetailMaps, codes: torch.Tensor,
 
 
 def train_detail(data: DetailMaps, mode: str = "gan", steps: int = 300, batch: int = 8, lr: float = 2e-3,
-                 texels_per_map: int = 256, features: torch.Tensor | None = None, seed: int = 0, progress: bool = True) -> DetailGenerator:
+                 texels_per_map: int = 256, features: torch.Tensor | None = None, seed: int = 0, progress: bool = True,
+                 losses=gan_losses) -> DetailGenerator:
     """Train G on the maps with mode "l1" (E |G - h| over valid texels, a random z_d per map) or
     "gan" (alternating D and G steps with the non-saturating losses on P x P patches: G decodes
-    only the texels of the patches it is judged on)."""
+    only the texels of the patches it is judged on). ``losses(real_logits, fake_logits) -> (L_D, L_G)``
+    is ``generative.gan_losses`` unless given (the lecture passes the student's)."""
     if mode not in ("l1", "gan"):
         raise ValueError(f"mode: expected 'l1' or 'gan', got {mode!r}")
     g = torch.Generator().manual_seed(seed)
@@ -193,11 +195,11 @@ def train_detail(data: DetailMaps, mode: str = "gan", steps: int = 300, batch: i
         texels = patch_texels(data, data.corners[torch.randint(0, C, (batch,), generator=g)])  # (b, P*P)
         f = None if features is None else features[texels]
         fake_p = gen(data.points[texels], z, f).reshape(batch, 1, data.patch, data.patch)
-        d_loss, _ = gan_losses(disc(real_p), disc(fake_p.detach()))
+        d_loss, _ = losses(disc(real_p), disc(fake_p.detach()))
         opt_d.zero_grad()
         d_loss.backward()
         opt_d.step()
-        _, g_loss = gan_losses(disc(real_p), disc(fake_p))
+        _, g_loss = losses(disc(real_p), disc(fake_p))
         opt_g.zero_grad()
         g_loss.backward()
         opt_g.step()

@@ -41,10 +41,10 @@ from .poses import named_pose
 
 __all__ = ["CLAMP", "CUTS", "STYLES", "HELD_OUT", "marker_distances", "clamped_udf_loss", "Garment",
            "make_garment", "marker_indices", "GarmentData", "garment_data", "ClothUDF", "train_cloth",
-           "garment_points", "sleeve_length", "body_offset", "silhouette", "ray_samples",
-           "fit_silhouettes", "dress", "surface_scores"]
+           "garment_points", "sleeve_length", "body_offset", "dress", "surface_scores", "cloth_sliders"]
 
 CLAMP = 0.10
+MARKERS = 160                 # SMPLicit: 500 clusters
 # cuts: (sleeve as a fraction of the upper arm, hem height in metres)
 CUTS = {"sleeveless": (0.0, 0.12), "short": (0.45, 0.08), "elbow": (0.8, 0.04), "long": (1.0, 0.0)}
 # styles: (offset at the chest, flare towards hem and sleeve ends, sag)
@@ -100,7 +100,7 @@ def make_garment(body: BodyModel, cut: str, style: str, betas: torch.Tensor | No
     return Garment(y[used], remap[faces], covered, cut, style)
 
 
-def marker_indices(body: BodyModel, k: int = 64) -> torch.Tensor:
+def marker_indices(body: BodyModel, k: int = MARKERS) -> torch.Tensor:
     """K body vertices spread over the surface by farthest-point sampling (from vertex 0) -> (K,)."""
     v = body.v_template
     idx = [0]
@@ -125,8 +125,10 @@ class GarmentData(NamedTuple):
 
 
 def garment_data(body: BodyModel, combos, n: int = 3000, seed: int = 0, markers: torch.Tensor | None = None) -> GarmentData:
-    """Samples of each (cut, style) in combos: 2/3 within 0.3, 1.5 and 5 cm of the garment, 1/3 uniform in
-    the upper-body box; u = unsigned distance to the garment, clamped at CLAMP."""
+    """Samples of each (cut, style) in combos: 1/2 within 0.3, 1.5 and 5 cm of the garment, up to 1/4
+    within 1-3 cm of the upper body (where *other* garments are: a bare arm must be far from a
+    sleeveless shirt), the rest uniform in the upper-body box; u = unsigned distance to the garment,
+    clamped at CLAMP."""
     idx = marker_indices(body)
     v = body(None, named_pose("star")).vertices[0]
     markers = v[idx] if markers is None else markers
@@ -136,8 +138,10 @@ def garment_data(body: BodyModel, combos, n: int = 3000, seed: int = 0, markers:
     pts, feats, dist, cov, garments = [], [], [], [], []
     for k, (cut, style) in enumerate(combos):
         gm = make_garment(body, cut, style)
-        near = sample_near_surface(gm.vertices, gm.faces, n - n // 3, (0.003, 0.015, 0.05), seed + k)
-        p = torch.cat([near, sample_uniform(n // 3, bounds, seed + 100 + k)])
+        near = sample_near_surface(gm.vertices, gm.faces, n // 2, (0.003, 0.015, 0.05), seed + k)
+        skin = sample_near_surface(v, body.faces, n // 4, (0.01, 0.03), seed + 200 + k)
+        skin = skin[(skin[:, 1] > bounds[0, 1]) & (skin[:, 1] < bounds[1, 1])]
+        p = torch.cat([near, skin, sample_uniform(n - len(near) - len(skin), bounds, seed + 100 + k)])
         pts.append(p)
         feats.append(marker_distances(p, markers))
         dist.append(unsigned_distance(p, gm.vertices, gm.faces).clamp(max=CLAMP))
@@ -238,3 +242,58 @@ def surface_scores(points: torch.Tensor, garment: Garment, n: int = 5000, seed: 
     gt = sample_surface(garment.vertices, garment.faces, n, seed)[0]
     c = chamfer(points, gt)
     return {"cd_l1_cm": 100 * c["chamfer_l1"], "f1cm": fscore(points, gt, 0.01)["fscore"]}
+
+
+def dress(model: ClothUDF, data: GarmentData, z_cut: torch.Tensor, z_style: torch.Tensor, body: BodyModel,
+          betas: torch.Tensor, pose: torch.Tensor, n: int = 3000, seed: int = 0):
+    """Dress body shape betas (K,) in pose (J, 3): the markers move with the shape (the same
+    vertices on the shaped star body), C is evaluated relative to them, and the garment's points
+    are skinned with the weights of their nearest shaped vertex.
+    Returns garment points (M, 3) and the posed body's vertices (V, 3)."""
+    star = body(betas[None], named_pose("star"))
+    markers = star.vertices[0][marker_indices(body)]
+    lift = (markers - data.markers).mean(0)
+    shaped = data._replace(markers=markers, bounds=data.bounds + lift)
+    pts = garment_points(model, shaped, z_cut, z_style, n, seed=seed)
+    _, idx = nearest_distances(pts, star.vertices[0])
+    posed = body(betas[None], pose[None])
+    T = posed.transforms @ torch.linalg.inv(star.transforms)
+    return lbs(pts[None], body.lbs_weights[idx][None], T)[0], posed.vertices[0]
+
+
+def cloth_sliders(model: ClothUDF, data: GarmentData, body: BodyModel, z_cut: torch.Tensor,
+                  z_style: torch.Tensor, size=(420, 420), n: int = 2000):
+    """ipywidgets sliders over z_cut and z_style (as ``viz.pose_sliders``) that re-render the
+    garment on the star-pose body. Returns the widget box."""
+    import io
+
+    import ipywidgets as w
+    import pyvista as pv
+    from PIL import Image
+
+    from .viz import show_mesh, show_points
+    v = body(None, named_pose("star")).vertices[0]
+    sliders = [w.FloatSlider(float(x), min=float(x) - 3, max=float(x) + 3, step=0.1, description=f"{name} {i}",
+                             continuous_update=False)
+               for name, code in (("z_cut", z_cut), ("z_style", z_style)) for i, x in enumerate(code.tolist())]
+    view = w.Image(format="png", width=size[0], height=size[1])
+    dc = len(z_cut)
+
+    def update(*_):
+        vals = torch.tensor([s.value for s in sliders])
+        pts = garment_points(model, data, vals[:dc], vals[dc:], n)
+        p = pv.Plotter(off_screen=True, window_size=size)
+        p.set_background("white")
+        show_mesh(v, body.faces, plotter=p, show=False)
+        if len(pts):
+            show_points(pts, plotter=p, show=False, point_size=4)
+        png = p.screenshot(return_img=True)
+        p.close()
+        buf = io.BytesIO()
+        Image.fromarray(png).save(buf, format="png")
+        view.value = buf.getvalue()
+
+    for s in sliders:
+        s.observe(update, names="value")
+    update()
+    return w.VBox([w.HBox(sliders[:dc]), w.HBox(sliders[dc:]), view])

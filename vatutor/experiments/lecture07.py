@@ -20,7 +20,7 @@ import torch
 
 from ..body import BodyModel
 from ..detail import detail_maps, detail_scores, train_detail
-from ..generative import (HELD_OUT_SHAPE, TRAIN_SHAPES, Field, dressed_mesh, generate_occupancy,
+from ..generative import (HELD_OUT_SHAPE, TRAIN_SHAPES, Field, dressed_mesh, gan_losses, generate_occupancy,
                           make_scan_data, make_shape_spaces, posed_iou, random_outfit, train_gdna)
 from ..geometry import bounding_box, grid_points, mesh_from_field, sample_surface
 from ..metrics import chamfer, nearest_distances
@@ -149,7 +149,7 @@ def gdna_experiment(seed: int = 0, steps: int = 500, n_eval: int = 2000, n_sampl
 
 
 def detail_experiment(seed: int = 0, steps: int = 200, n_train: int = 48, n_test: int = 16,
-                      field: Field | None = None, progress: bool = True) -> dict:
+                      field: Field | None = None, progress: bool = True, losses=gan_losses) -> dict:
     """L1 vs GAN detail on held-out maps (``detail.detail_scores``). With a gDNA field, the
     generator also sees its features f at each texel (mean code). Returns {"table": {"l1": {...},
     "gan": {...}}, "models", "train", "test"}."""
@@ -160,12 +160,12 @@ def detail_experiment(seed: int = 0, steps: int = 200, n_train: int = 48, n_test
             feats = field.network(train.points, field.codes.mean(0)[None])[1][0]
     models, table = {}, {}
     for mode in ("l1", "gan"):
-        models[mode] = train_detail(train, mode, steps, features=feats, seed=seed, progress=progress)
+        models[mode] = train_detail(train, mode, steps, features=feats, seed=seed, progress=progress, losses=losses)
         table[mode] = detail_scores(models[mode], test, seed=seed, features=feats)
     return {"table": table, "models": models, "train": train, "test": test, "features": feats}
 
 
-def smplicit_experiment(seed: int = 0, steps: int = 1000, per_cut_steps: int = 500, n: int = 4500,
+def smplicit_experiment(seed: int = 0, steps: int = 800, per_cut_steps: int = 200, n: int = 4500,
                         n_interp: int = 5, progress: bool = True) -> dict:
     """The SMPLicit claims, seeded (see the module docstring). Returns {"table": {...},
     "sleeve": [(t, length)], "style": [(t, offset, sleeve)], "model", "data"}.
