@@ -21,7 +21,7 @@ import torch
 from ..body import BodyModel
 from ..detail import detail_maps, detail_scores, train_detail
 from ..generative import (HELD_OUT_SHAPE, TRAIN_SHAPES, Field, dressed_mesh, gan_losses, generate_occupancy,
-                          make_scan_data, make_shape_spaces, posed_iou, random_outfit, train_gdna)
+                          make_scan_data, make_shape_spaces, posed_iou, random_outfit, shape_warp, train_gdna)
 from ..geometry import bounding_box, grid_points, mesh_from_field, sample_surface
 from ..metrics import chamfer, nearest_distances
 from ..poses import named_pose, split
@@ -54,23 +54,28 @@ def gdna_setup(seed: int = 0, n_poses: int = 3, n_points: int = 1500) -> dict:
             "subject_outfit": subject_outfit, "data": data}
 
 
-def canonical_person(field: Field, body: BodyModel, code: torch.Tensor, resolution: int = 40,
-                     train_codes: torch.Tensor | None = None, eps: torch.Tensor | None = None):
-    """Marching cubes of O(x, z) in the template's star pose (occupancy 0 farther than 8 cm from
-    the body: outside the region the scans' roots cover, the network is unconstrained).
-    Either a code (D,), or train_codes and one eps (1, D) through ``generate_occupancy``."""
-    v = body(None, named_pose("star")).vertices[0]
+def canonical_person(field: Field, body: BodyModel, code: torch.Tensor | None, resolution: int = 40,
+                     train_codes: torch.Tensor | None = None, eps: torch.Tensor | None = None, space=None,
+                     generate=generate_occupancy, anchors_every: int = 50):
+    """Marching cubes of one person in the star pose of a body shape (``space``, a ShapeSpace;
+    None: the template). Either a code (D,) decoded by O(M(x), z), or train_codes and one eps
+    (1, D) through ``generate`` (``generative.generate_occupancy`` or the student's), which warps
+    with every ``anchors_every``-th shaped vertex. Occupancy is 0 farther than 8 cm from the body:
+    outside the region the scans' roots cover, the network is unconstrained."""
+    template = body(None, named_pose("star")).vertices[0]
+    v = template if space is None else space.vertices
+    offsets = torch.zeros_like(v) if space is None else space.offsets
     box = bounding_box(v, 0.05)
     weights = field.network.weights()
-    anchors = v[::50]                     # the template's own warp is the identity: any vertices do
-    zero = torch.zeros_like(anchors)
+    anchors, anchor_offsets = v[::anchors_every], offsets[::anchors_every]
 
     def occ(x):
         with torch.no_grad():
             if eps is None:
-                o = torch.sigmoid(field.network(x, code[None])[0][0])
+                xt = x if space is None else shape_warp(x, v, offsets)
+                o = torch.sigmoid(field.network(xt, code[None])[0][0])
             else:
-                o = generate_occupancy(train_codes, eps, x, anchors, zero, *weights)[0]
+                o = generate(train_codes, eps, x, anchors, anchor_offsets, *weights)[0]
             near = nearest_distances(x, v)[0].to(o.dtype) < 0.08
         return o * near
 
