@@ -41,7 +41,8 @@ from .poses import named_pose
 
 __all__ = ["CLAMP", "CUTS", "STYLES", "HELD_OUT", "marker_distances", "clamped_udf_loss", "Garment",
            "make_garment", "marker_indices", "GarmentData", "garment_data", "ClothUDF", "train_cloth",
-           "garment_points", "sleeve_length", "body_offset", "dress", "surface_scores", "cloth_sliders"]
+           "garment_points", "sleeve_length", "body_offset", "dress", "surface_scores", "cloth_sliders",
+           "VIEWS", "silhouette", "ray_samples", "silhouette_loss", "fit_silhouettes"]
 
 CLAMP = 0.10
 MARKERS = 160                 # SMPLicit: 500 clusters
@@ -297,3 +298,83 @@ def cloth_sliders(model: ClothUDF, data: GarmentData, body: BodyModel, z_cut: to
         s.observe(update, names="value")
     update()
     return w.VBox([w.HBox(sliders[:dc]), w.HBox(sliders[dc:]), view])
+
+
+# ---------------------------------------------------------------- fitting to silhouettes
+
+# orthographic views: (horizontal axis, vertical axis, depth axis) of the image
+VIEWS = {"front": (0, 1, 2), "side": (2, 1, 0)}
+PIXEL = 0.035                      # metres per pixel
+
+
+def _grid(view: str, bounds: torch.Tensor):
+    a, b, _ = VIEWS[view]
+    W = int(torch.ceil((bounds[1, a] - bounds[0, a]) / PIXEL))
+    H = int(torch.ceil((bounds[1, b] - bounds[0, b]) / PIXEL))
+    return a, b, H, W
+
+
+def silhouette(points: torch.Tensor, view: str, bounds: torch.Tensor) -> torch.Tensor:
+    """Orthographic silhouette (H, W) bool of dense surface points (N, 3): a pixel (PIXEL metres)
+    is on where any point projects into it. Row i is height bounds[0, y] + (i + 0.5) PIXEL."""
+    a, b, H, W = _grid(view, bounds)
+    col = ((points[:, a] - bounds[0, a]) / PIXEL).long().clamp(0, W - 1)
+    row = ((points[:, b] - bounds[0, b]) / PIXEL).long().clamp(0, H - 1)
+    out = torch.zeros(H, W, dtype=torch.bool)
+    out[row, col] = True
+    return out
+
+
+def ray_samples(view: str, bounds: torch.Tensor, depth_samples: int = 24) -> torch.Tensor:
+    """Points (H, W, T, 3) along every pixel's ray (pixel centres, T depths spanning the box)."""
+    a, b, H, W = _grid(view, bounds)
+    d = VIEWS[view][2]
+    u = bounds[0, a] + (torch.arange(W) + 0.5) * PIXEL
+    v = bounds[0, b] + (torch.arange(H) + 0.5) * PIXEL
+    t = torch.linspace(float(bounds[0, d]), float(bounds[1, d]), depth_samples)
+    pts = torch.zeros(H, W, depth_samples, 3)
+    pts[..., a] = u[None, :, None]
+    pts[..., b] = v[:, None, None]
+    pts[..., d] = t
+    return pts
+
+
+def silhouette_loss(min_udf: torch.Tensor, mask: torch.Tensor, margin: float = 0.03) -> torch.Tensor:
+    """SMPLicit's image loss along rays, in miniature: a ray through the silhouette must pass the
+    garment (min_t C -> 0), one outside must stay away from it (min_t C >= margin):
+
+        L = mean_{on} min_t C + mean_{off} max(0, margin - min_t C)
+
+    min_udf (H, W) the smallest C along each pixel's ray; mask (H, W) bool the target silhouette."""
+    check_tensor("min_udf", min_udf, ("H", "W"))
+    check_tensor("mask", mask, min_udf.shape, dtype=torch.bool)
+    on, off = min_udf[mask], min_udf[~mask]
+    return (on.mean() if len(on) else 0.0) + (torch.relu(margin - off).mean() if len(off) else 0.0)
+
+
+def fit_silhouettes(model: ClothUDF, data: GarmentData, masks: dict, z_cut: torch.Tensor, z_style: torch.Tensor,
+                    steps: int = 40, lr: float = 0.1, depth_samples: int = 12, pixels: int = 200, seed: int = 0):
+    """Fit (z_cut, z_style) to silhouettes {view: (H, W) bool} by Adam on the summed
+    ``silhouette_loss`` of the views, from the given codes; the network stays fixed. Each step
+    uses ``pixels`` random pixels per view (half on the silhouette, half off).
+    Returns the fitted codes (D_c,), (D_s,) and the loss per step."""
+    g = torch.Generator().manual_seed(seed)
+    feats = {v: marker_distances(ray_samples(v, data.bounds, depth_samples).reshape(-1, 3),
+                                 data.markers).reshape(-1, depth_samples, len(data.markers)) for v in masks}
+    zc, zs = z_cut.clone().requires_grad_(True), z_style.clone().requires_grad_(True)
+    opt = torch.optim.Adam([zc, zs], lr=lr)
+    history = []
+    for _ in range(steps):
+        loss = 0.0
+        for v, mask in masks.items():
+            flat = mask.reshape(-1)
+            on, off = flat.nonzero()[:, 0], (~flat).nonzero()[:, 0]
+            pick = torch.cat([on[torch.randint(0, len(on), (pixels // 2,), generator=g)],
+                              off[torch.randint(0, len(off), (pixels // 2,), generator=g)]])
+            u = model(feats[v][pick].reshape(-1, len(data.markers)), zc, zs).reshape(len(pick), depth_samples)
+            loss = loss + silhouette_loss(u.min(-1).values[None], flat[pick][None])
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        history.append(float(loss.detach()))
+    return zc.detach(), zs.detach(), history

@@ -26,8 +26,8 @@ from ..geometry import bounding_box, grid_points, mesh_from_field, sample_surfac
 from ..metrics import chamfer, nearest_distances
 from ..poses import named_pose, split
 from ..skinning import forward_lbs, relative_transforms
-from ..smplicit import (CUTS, HELD_OUT, STYLES, body_offset, garment_data, garment_points, sleeve_length,
-                        surface_scores, train_cloth)
+from ..smplicit import (CUTS, HELD_OUT, STYLES, VIEWS, body_offset, fit_silhouettes, garment_data, garment_points,
+                        make_garment, silhouette, sleeve_length, surface_scores, train_cloth)
 
 __all__ = ["gdna_setup", "gdna_experiment", "canonical_person", "pose_person", "detail_experiment",
            "smplicit_experiment", "format_table"]
@@ -178,7 +178,8 @@ def smplicit_experiment(seed: int = 0, steps: int = 800, per_cut_steps: int = 20
     - one_cd_cm / one_f1 vs per_cut_cd_cm / per_cut_f1: the 4 "regular" garments reconstructed
       by the network trained on all garments vs one network per cut (trained on that cut's styles);
     - sleeve: sleeve length (m) along z_cut = (1-t) E(sleeveless) + t E(long), style "regular";
-    - style: body offset and sleeve length along z_style from "tight" to "loose", cut "elbow".
+    - style: body offset and sleeve length along z_style from "tight" to "loose", cut "elbow";
+    - fit_cd_cm vs nearest_train_cd_cm and mean_code_cd_cm: held-out garments from silhouettes.
     """
     body = _body()
     combos = [c for c in itertools.product(CUTS, STYLES) if c not in HELD_OUT]
@@ -214,7 +215,32 @@ def smplicit_experiment(seed: int = 0, steps: int = 800, per_cut_steps: int = 20
     truth = [(c, sleeve_length(data.garments[index[(c, "regular")]].vertices, body)) for c in CUTS]
     table = {"one_cd_cm": mean(one, "cd_l1_cm"), "one_f1": mean(one, "f1cm"),
              "per_cut_cd_cm": mean(per, "cd_l1_cm"), "per_cut_f1": mean(per, "f1cm")}
+    table.update(_silhouette_fits(model, data, zc, body, seed))
     return {"table": table, "sleeve": sleeve, "style": style, "true_sleeve": truth, "model": model, "data": data}
+
+
+def _views(garment, bounds, seed):
+    pts = sample_surface(garment.vertices, garment.faces, 20_000, seed)[0]
+    return {v: silhouette(pts, v, bounds) for v in VIEWS}
+
+
+def _silhouette_fits(model, data, zc, body, seed, steps: int = 40) -> dict:
+    """Held-out garments from front and side silhouettes: Chamfer-L1 (cm) of the fitted codes, of
+    the training garment whose silhouettes overlap most (its codes, same network) and of the mean
+    codes, averaged over the HELD_OUT combinations."""
+    train_views = [_views(g, data.bounds, seed) for g in data.garments]
+    iou2 = lambda a, b: sum(float((a[v] & b[v]).sum() / (a[v] | b[v]).sum()) for v in VIEWS)  # noqa: E731
+    rows = {"fit_cd_cm": [], "nearest_train_cd_cm": [], "mean_code_cd_cm": []}
+    for cut, style in HELD_OUT:
+        gm = make_garment(body, cut, style)
+        masks = _views(gm, data.bounds, seed)
+        near = max(range(len(train_views)), key=lambda k: iou2(masks, train_views[k]))
+        zc0, zs0 = zc.mean(0), model.style.mean(0)
+        fc, fs, _ = fit_silhouettes(model, data, masks, zc0, zs0, steps, seed=seed)
+        for key, (a, b) in (("fit_cd_cm", (fc, fs)), ("nearest_train_cd_cm", (zc[near], model.style[near])),
+                            ("mean_code_cd_cm", (zc0, zs0))):
+            rows[key].append(surface_scores(garment_points(model, data, a, b, seed=seed), gm, seed=seed)["cd_l1_cm"])
+    return {k: sum(v) / len(v) for k, v in rows.items()}
 
 
 def format_table(table: dict) -> str:

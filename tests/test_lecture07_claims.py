@@ -1,0 +1,88 @@
+"""Lecture 07's claims, measured by the seeded experiments (vatutor.experiments.lecture07).
+
+Each fixture runs one experiment once; each test checks the direction of one claim. The notebook
+prints the same numbers.
+"""
+import pytest
+import torch
+
+from vatutor.experiments import lecture07 as L
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="module")
+def gdna():
+    return L.gdna_experiment(seed=0, progress=False)
+
+
+@pytest.fixture(scope="module")
+def detail(gdna):
+    return L.detail_experiment(seed=0, field=gdna["fields"]["warp"], progress=False)["table"]
+
+
+@pytest.fixture(scope="module")
+def smplicit():
+    return L.smplicit_experiment(seed=0, progress=False)
+
+
+def test_claim1_ood_poses_as_good_as_in_distribution(gdna):
+    t = gdna["table"]
+    assert t["iou_test_ood"] >= t["iou_test_in"] - 0.03, t
+
+
+def test_claim2_the_warp_represents_an_unseen_body_shape_better(gdna):
+    t = gdna["table"]
+    assert t["iou_new_shape_warp"] > t["iou_new_shape_no_warp"] + 0.05, t
+
+
+def test_claim3_samples_come_closer_to_held_out_outfits_than_the_mean(gdna):
+    t = gdna["table"]
+    assert t["mmd_samples_cm"] < t["mean_code_cm"], t
+
+
+def test_claim4_gan_detail_is_sharp_and_varied_l1_is_smooth_but_more_accurate(detail):
+    l1, gan = detail["l1"], detail["gan"]
+    assert gan["hf"] > 0.5 * gan["hf_truth"] and l1["hf"] < 0.1 * l1["hf_truth"], detail
+    assert gan["variation_mm"] > 2 * l1["variation_mm"], detail
+    assert l1["normal_error_deg"] < gan["normal_error_deg"], detail
+
+
+def test_smplicit_one_network_for_all_cuts_is_no_worse_than_one_per_cut(smplicit):
+    t = smplicit["table"]
+    assert t["one_cd_cm"] <= t["per_cut_cd_cm"] and t["one_f1"] >= t["per_cut_f1"], t
+
+
+def test_smplicit_interpolating_z_cut_lengthens_the_sleeve_monotonically(smplicit):
+    lengths = [length for _, length in smplicit["sleeve"]]
+    assert all(b > a for a, b in zip(lengths, lengths[1:])), lengths
+    truth = dict(smplicit["true_sleeve"])
+    assert abs(lengths[0] - truth["sleeveless"]) < 0.05 and abs(lengths[-1] - truth["long"]) < 0.05, (lengths, truth)
+
+
+def test_smplicit_z_style_changes_the_offset_more_than_the_cut(smplicit):
+    offsets = [off for _, off, _ in smplicit["style"]]
+    sleeves = [s for _, _, s in smplicit["style"]]
+    cut_range = max(length for _, length in smplicit["sleeve"]) - min(length for _, length in smplicit["sleeve"])
+    assert offsets[-1] > offsets[0] + 0.01, offsets                       # looser: farther from the body
+    assert max(sleeves) - min(sleeves) < 0.5 * cut_range, (sleeves, cut_range)
+
+
+def test_smplicit_silhouette_fit_beats_the_mean_code(smplicit):
+    t = smplicit["table"]
+    assert t["fit_cd_cm"] < t["mean_code_cd_cm"], t
+
+
+@pytest.mark.xfail(reason="does not hold at this scale: fitted codes 1.79 cm Chamfer-L1 vs nearest training "
+                          "garment 1.72 cm (mean codes 2.22 cm), seed 0; 10 training garments on a 4 x 3 grid leave "
+                          "each held-out garment a neighbour one attribute away, and two 3.5 cm silhouettes do "
+                          "not resolve finer", strict=False)
+def test_smplicit_silhouette_fit_beats_the_nearest_training_garment(smplicit):
+    t = smplicit["table"]
+    assert t["fit_cd_cm"] < t["nearest_train_cd_cm"], t
