@@ -23,12 +23,12 @@ Shapes: G garments, N points, K markers, D_c cut and D_s style code sizes.
 """
 from __future__ import annotations
 
-import itertools
+import io
 from typing import NamedTuple
 
 import torch
+from PIL import Image
 from torch import nn
-from tqdm.auto import tqdm
 
 from .body import BodyModel, lbs
 from .checks import check_tensor
@@ -38,6 +38,7 @@ from .implicit import dense_point_cloud
 from .metrics import chamfer, fscore, nearest_distances
 from .nn import MLP, fit
 from .poses import named_pose
+from .viz import show_mesh, show_points
 
 __all__ = ["CLAMP", "CUTS", "STYLES", "HELD_OUT", "marker_distances", "clamped_udf_loss", "Garment",
            "make_garment", "marker_indices", "GarmentData", "garment_data", "ClothUDF", "train_cloth",
@@ -266,13 +267,8 @@ def cloth_sliders(model: ClothUDF, data: GarmentData, body: BodyModel, z_cut: to
                   z_style: torch.Tensor, size=(420, 420), n: int = 2000):
     """ipywidgets sliders over z_cut and z_style (as ``viz.pose_sliders``) that re-render the
     garment on the star-pose body. Returns the widget box."""
-    import io
-
-    import ipywidgets as w
+    import ipywidgets as w            # optional GUI dependencies load on use, as in viz.pose_sliders
     import pyvista as pv
-    from PIL import Image
-
-    from .viz import show_mesh, show_points
     v = body(None, named_pose("star")).vertices[0]
     sliders = [w.FloatSlider(float(x), min=float(x) - 3, max=float(x) + 3, step=0.1, description=f"{name} {i}",
                              continuous_update=False)

@@ -4,7 +4,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from ..body import BodyModel
 from ..generative import gan_losses, gaussian_codes, generate_occupancy, shape_warp
+from ..poses import named_pose
 from ..smplicit import marker_distances
 from ._core import Case, Exercise, seeded as _g
 
@@ -45,8 +47,6 @@ def _warp_args(N, V, seed, dtype=torch.float32):
 
 
 def _body_warp():
-    from ..body import BodyModel
-    from ..poses import named_pose
     body = BodyModel()
     star = named_pose("star")
     betas = torch.tensor([[0.6, 0.3, 0.0, 1.0, 0.12, 1.0]])

@@ -22,7 +22,7 @@ from ..body import BodyModel
 from ..detail import detail_maps, detail_scores, train_detail
 from ..generative import (HELD_OUT_SHAPE, TRAIN_SHAPES, Field, dressed_mesh, gan_losses, generate_occupancy,
                           make_scan_data, make_shape_spaces, posed_iou, random_outfit, shape_warp, train_gdna)
-from ..geometry import bounding_box, grid_points, mesh_from_field, sample_surface
+from ..geometry import bounding_box, mesh_from_field, sample_surface
 from ..metrics import chamfer, nearest_distances
 from ..poses import named_pose, split
 from ..skinning import forward_lbs, relative_transforms
