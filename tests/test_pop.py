@@ -289,3 +289,12 @@ def test_claim_pop_beats_lbs_of_the_template_on_unseen_poses(small_run):
 def test_claim_seam_gap_exceeds_point_spacing(small_run):
     g = E8.seam_gap(small_run["model"], small_run["test"])
     assert g["gap_mm"] > g["spacing_mm"]
+
+
+def test_claim_pop_beats_lbs_on_the_skirt(small_run):
+    """Where the garment leaves the body (the skirt between the legs) POP must win; on the wide
+    shirt, which follows the body, skinning the template is close to exact (not a claim)."""
+    skirt = small_run["per_outfit"]["shirt_skirt"]
+    assert skirt["pop"]["chamfer_mm"] < skirt["lbs"]["chamfer_mm"]
+    assert set(small_run["per_outfit"]) == set(small_run["test"].outfits)
+    assert "shirt_skirt" in E8.format_pop_vs_lbs(small_run)

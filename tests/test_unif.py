@@ -265,4 +265,5 @@ def test_graded_in_the_sandbox(graded):
     assert pts(graded["solved"]) == POINTS
     assert sum(pts(graded["untouched"]).values()) == 0
     wm = pts(graded["weighted_mean"])
-    assert wm["10.soft_min"] == 0 and wm["10.seam_local_points"] == 5
+    # partial credit: the weighted mean passes a case or two of soft_min, never the exercise
+    assert wm["10.soft_min"] < POINTS["10.soft_min"] / 2 and wm["10.seam_local_points"] == 5

@@ -23,7 +23,7 @@ from ..pop import (ClothingData, POPDecoder, UVRaster, barycentric_lookup, decod
                    make_dataset, seam_samples, texel_neighbour_pairs, train_pop)
 from ..poses import split
 
-__all__ = ["pop_vs_lbs", "seam_gap", "representation_timings"]
+__all__ = ["pop_vs_lbs", "format_pop_vs_lbs", "seam_gap", "representation_timings"]
 
 
 def pop_vs_lbs(resolution: int = 64, query_resolution: int = 128, train_poses: int = 16,
@@ -36,8 +36,9 @@ def pop_vs_lbs(resolution: int = 64, query_resolution: int = 128, train_poses: i
     that the scan's own sampling adds little to the distances). The LBS baseline skins each
     outfit's rest-pose scan (as many points as POP decodes) with its nearest body vertex's
     weights. Returns
-    {"pop": {model_to_scan_mm, scan_to_model_mm, chamfer_mm}, "lbs": {...}, "model", "train",
-    "test", "history"} (mean over test samples).
+    {"pop": {model_to_scan_mm, scan_to_model_mm, chamfer_mm}, "lbs": {...}, "per_outfit":
+    {outfit: {"pop": {...}, "lbs": {...}}}, "model", "train", "test", "history"} (means over
+    the test samples, of both outfits or of each).
     """
     body = default_body()
     train = make_dataset(body, split("train", train_poses, seed), resolution=resolution,
@@ -53,10 +54,25 @@ def pop_vs_lbs(resolution: int = 64, query_resolution: int = 128, train_poses: i
         tpl = garment_template(body, name, n=len(test.uv), seed=seed + 3)
         lbs_pts.append(skin_template(tpl, test.transforms[k * P:(k + 1) * P])[0])
     lbs_pts = torch.cat(lbs_pts)
+    per_outfit = {name: {"pop": evaluate_points(pop_pts[k * P:(k + 1) * P], test.scan[k * P:(k + 1) * P]),
+                         "lbs": evaluate_points(lbs_pts[k * P:(k + 1) * P], test.scan[k * P:(k + 1) * P])}
+                  for k, name in enumerate(test.outfits)}
     return {"pop": evaluate_points(pop_pts, test.scan), "lbs": evaluate_points(lbs_pts, test.scan),
-            "model": model, "train": train, "test": test, "history": history,
+            "per_outfit": per_outfit, "model": model, "train": train, "test": test, "history": history,
             "lbs_points": lbs_pts}
 
+
+
+def format_pop_vs_lbs(result: dict) -> str:
+    """Printable table of ``pop_vs_lbs``: both outfits together, then each outfit (mm)."""
+    rows = [("both outfits", result)] + list(result["per_outfit"].items())
+    lines = [f"{'':14s}{'':22s}{'model -> scan':>15s}{'scan -> model':>15s}{'Chamfer-L1':>12s}"]
+    for outfit, r in rows:
+        for name, label in (("lbs", "LBS of the template"), ("pop", "POP decoded points")):
+            m = r[name]
+            lines.append(f"{outfit if name == 'lbs' else '':14s}{label:22s}{m['model_to_scan_mm']:12.2f} mm"
+                         f"{m['scan_to_model_mm']:12.2f} mm{m['chamfer_mm']:9.2f} mm")
+    return "\n".join(lines)
 
 def seam_gap(model: POPDecoder, data: ClothingData, index=None, samples_per_edge: int = 2,
              margin: float = 0.03) -> dict:
