@@ -24,6 +24,7 @@ sys.path.insert(0, str(ROOT / "tests" / "grading"))
 import lecture03_solutions as S  # noqa: E402
 
 from vatutor.exercises import get  # noqa: E402
+from vatutor.exercises.notebook import replace_exercises  # noqa: E402
 from vatutor.grading.gradebook import grade_all, table  # noqa: E402
 from vatutor.grading.grader import Grader  # noqa: E402
 from vatutor.grading.submission import discover  # noqa: E402
@@ -34,12 +35,7 @@ SOLVED = {"03.rodrigues": S.RODRIGUES, "03.forward_kinematics": S.FORWARD_KINEMA
 
 def student_notebook(solved: bool):
     nb = nbformat.read(LECTURE, as_version=4)
-    if solved:
-        for c in nb.cells:
-            for name, src in SOLVED.items():
-                if c.cell_type == "code" and c.source.startswith(f"# Exercise {name} "):
-                    c.source = src
-    return nb
+    return replace_exercises(nb, SOLVED) if solved else nb
 
 
 def _cpu() -> float:

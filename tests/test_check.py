@@ -150,3 +150,16 @@ def test_use_never_raises_in_strict_mode(monkeypatch):
     monkeypatch.setenv(STRICT_ENV, "1")
     assert use(lbs_without_translation, "03.lbs", quiet=True) is reference_lbs
     assert os.environ[STRICT_ENV] == "1"
+
+
+def test_replace_exercises_copies_the_notebook_and_names_missing_cells():
+    import nbformat
+    from vatutor.exercises.notebook import find_exercise_cells, replace_exercises
+    nb = nbformat.v4.new_notebook()
+    nb.cells = [nbformat.v4.new_markdown_cell("# Exercise 03.lbs (not code)"),
+                nbformat.v4.new_code_cell("%%time\n# Exercise 03.lbs (3 points)\ndef lbs(p, w, t):\n    raise NotImplementedError")]
+    out = replace_exercises(nb, {"03.lbs": "# Exercise 03.lbs\ndef lbs(p, w, t):\n    return p"})
+    assert out.cells[1].source.endswith("return p") and "NotImplementedError" in nb.cells[1].source
+    assert [c.name for c in find_exercise_cells(out)] == ["03.lbs"]
+    with pytest.raises(KeyError, match="no exercise cell for \\['03.rodrigues'\\]"):
+        replace_exercises(nb, {"03.rodrigues": ""})

@@ -1,6 +1,5 @@
 """Lecture 09's library: SIREN (functional, on vatutor.nn.Siren), IGR losses, Reptile, the pose
 hypernetwork, the subjects' folds and depth views, and the exercise specs graded in the sandbox."""
-import copy
 import math
 from pathlib import Path
 
@@ -10,6 +9,7 @@ import torch
 
 from vatutor import igr, meta, subjects as sj
 from vatutor.nn import Siren
+from vatutor.exercises.notebook import replace_exercises
 
 LECTURE = Path(__file__).resolve().parents[1] / "lectures" / "09_meta_learned_avatars.ipynb"
 
@@ -226,12 +226,7 @@ SEQUENTIAL_STEP = SOLUTIONS["09.reptile_step"].replace(
 
 
 def _student_copy(replacements):
-    nb = copy.deepcopy(nbformat.read(LECTURE, as_version=4))
-    for cell in nb.cells:
-        for name, source in replacements.items():
-            if cell.cell_type == "code" and cell.source.startswith(f"# Exercise {name} "):
-                cell.source = source
-    return nb
+    return replace_exercises(nbformat.read(LECTURE, as_version=4), replacements)
 
 
 @pytest.fixture(scope="module")

@@ -1,5 +1,4 @@
 """Lecture 10: UNIF's soft minimum, limit losses, seaming, the model, and its exercises graded."""
-import copy
 import math
 from pathlib import Path
 
@@ -9,6 +8,7 @@ import torch
 
 from vatutor import seaming, unif
 from vatutor.body import BodyModel, rodrigues
+from vatutor.exercises.notebook import replace_exercises
 
 LECTURE = Path(__file__).resolve().parents[1] / "lectures" / "10_part_based_unif.ipynb"
 
@@ -218,12 +218,7 @@ def soft_min(part_sdf, sharpness=100.0):
 
 
 def _student_copy(replacements: dict):
-    nb = copy.deepcopy(nbformat.read(LECTURE, as_version=4))
-    for cell in nb.cells:
-        for name, source in replacements.items():
-            if cell.cell_type == "code" and cell.source.startswith(f"# Exercise {name} "):
-                cell.source = source
-    return nb
+    return replace_exercises(nbformat.read(LECTURE, as_version=4), replacements)
 
 
 def test_the_notebook_has_the_four_exercises_as_stubs():

@@ -10,11 +10,12 @@ credit: each of an exercise's visible + hidden cases carries an equal share).
 """
 from __future__ import annotations
 
-import copy
 import json
 import os
 import sys
 from pathlib import Path
+
+from vatutor.exercises.notebook import replace_exercises
 
 LECTURE = Path(__file__).resolve().parents[2] / "lectures" / "01_shape_representations.ipynb"
 NAME = LECTURE.name
@@ -86,13 +87,7 @@ ROSTER = ("student,name,email,canvas_id,moodle_id\n"
 
 
 def _notebook(replace: dict, extra_cells=()) -> dict:
-    nb = json.loads(LECTURE.read_text())
-    nb = copy.deepcopy(nb)
-    for cell in nb["cells"]:
-        src = "".join(cell["source"]) if isinstance(cell["source"], list) else cell["source"]
-        for name, new in replace.items():
-            if cell["cell_type"] == "code" and f"# Exercise {name} " in src:
-                cell["source"] = new
+    nb = replace_exercises(json.loads(LECTURE.read_text()), replace)
     for i, src in extra_cells:
         nb["cells"].insert(i, {"cell_type": "code", "source": src, "metadata": {},
                                "outputs": [], "execution_count": None, "id": f"extra{i}"})

@@ -1,23 +1,17 @@
 """Grading the real lecture 03 notebook: solved, half-solved, cheating and untouched copies."""
-import copy
 from pathlib import Path
 
 import nbformat
 import pytest
 
 import lecture03_solutions as S
+from vatutor.exercises.notebook import replace_exercises
 
 LECTURE = Path(__file__).resolve().parents[2] / "lectures" / "03_body_models_and_lbs.ipynb"
 
 
 def student_copy(replacements: dict):
-    nb = nbformat.read(LECTURE, as_version=4)
-    nb = copy.deepcopy(nb)
-    for cell in nb.cells:
-        for name, source in replacements.items():
-            if cell.cell_type == "code" and cell.source.startswith(f"# Exercise {name} "):
-                cell.source = source
-    return nb
+    return replace_exercises(nbformat.read(LECTURE, as_version=4), replacements)
 
 
 @pytest.fixture(scope="module")

@@ -13,6 +13,7 @@ heading (the spec's points are what count).
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 import inspect
 import re
@@ -64,6 +65,24 @@ def find_exercise_cells(nb: dict) -> list:
             found[m.group("name")] = ExerciseCell(m.group("name"), pts, i, src)
     return sorted(found.values(), key=lambda c: c.index)
 
+
+
+def replace_exercises(nb, sources: dict):
+    """A copy of ``nb`` whose exercise cells are replaced by new code.
+
+    nb: a notebook (an nbformat node or a dict as read from JSON); sources: {"03.lbs": code}
+    for the exercises to replace (the code should keep its heading line). A name with no
+    cell raises KeyError naming the exercises the notebook has. Builds student copies for
+    tests, benchmarks and instructors' dry runs.
+    """
+    out = copy.deepcopy(nb)
+    cells = {c.name: c.index for c in find_exercise_cells(out)}
+    missing = sorted(set(sources) - set(cells))
+    if missing:
+        raise KeyError(f"no exercise cell for {missing}; the notebook has {sorted(cells)}")
+    for name, code in sources.items():
+        out["cells"][cells[name]]["source"] = code
+    return out
 
 _PLAIN = (int, float, complex, str, bytes, bool, type(None))
 
