@@ -16,13 +16,29 @@ by ``tools/build_body_asset.py``. Unlike SMPL there are no pose blend
 shapes, so M is plain LBS of the shaped template.
 
 Functional core (pure, batched, smplx ``lbs.py`` conventions):
-``rodrigues``, ``forward_kinematics``, ``lbs``. ``BodyModel`` wraps them.
+``rodrigues``, ``forward_kinematics``, ``lbs``. ``BodyModel`` wraps them;
+it poses with a sparse form of the same formula (below) unless it is given
+an ``lbs`` function, e.g. a student's, which it then calls instead.
+
+Sparse posing (``BodyModel``'s fast path). After the 24-joint merge a vertex
+has on average 1.65 non-zero weights, so the dense (V x J) blend wastes most
+of its work. With the P = nnz(W) pairs (i, k) with w_ik > 0, sorted by bone k,
+and the shaped vertex x_i = T_i + S_i beta,
+
+    x'_i = sum_{k: w_ik > 0} B_k^{3x4} [w_ik x_i; w_ik]
+         = sum_{k: w_ik > 0} B_k^{3x4} ([w_ik T_i; w_ik] + [w_ik S_i; 0] beta)
+
+The weighted homogeneous pair points (B, P, 4) are one matmul of the betas
+with arrays precomputed from the asset, each bone's pairs are one batched
+(P_k x 4)(4 x 3) matmul, and a scatter-add over i sums the pairs of each
+vertex. J(beta) = R_J T + (R_J S) beta uses R_J S precomputed, so the shaped
+vertices are never formed. The result equals ``lbs`` to float rounding.
 """
 from __future__ import annotations
 
 import functools
 from pathlib import Path
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import numpy as np
 import torch
@@ -257,10 +273,25 @@ class BodyModel(torch.nn.Module):
     >>> body = BodyModel()
     >>> out = body(betas=torch.zeros(1, body.num_betas), pose=torch.zeros(1, body.num_joints, 3))
     >>> out.vertices.shape          # (1, V, 3)
+
+    Args:
+        asset: the arrays to use (default: the shipped ``body.npz``).
+        dtype: float dtype of all buffers.
+        lbs: optional skinning function ``lbs(points (B, V, 3), weights (V, J),
+            transforms (B, J, 4, 4)) -> (B, V, 3)`` with the signature of
+            :func:`lbs`. When given (e.g. a student's exercise 03.lbs), forward
+            forms the shaped vertices and calls it; by default forward uses the
+            sparse fast path (module docstring), which is precomputed here from
+            the asset: changing the buffers afterwards does not update it.
     """
 
-    def __init__(self, asset: BodyAsset | None = None, dtype: torch.dtype = torch.float32):
+    def __init__(self, asset: BodyAsset | None = None, dtype: torch.dtype = torch.float32,
+                 lbs: Callable | None = None):
         super().__init__()
+        if lbs is not None and not callable(lbs):
+            raise ValueError(f"lbs: expected a function lbs(points, weights, transforms), "
+                             f"got {type(lbs).__name__}")
+        self.lbs_fn = lbs
         a = asset if asset is not None else load()
         t = lambda x: torch.as_tensor(x, dtype=dtype)  # noqa: E731
         self.register_buffer("v_template", t(a.vertices))
@@ -274,9 +305,51 @@ class BodyModel(torch.nn.Module):
         self.register_buffer("j_template", self.joint_regressor @ self.v_template)
         self.register_buffer("j_shapedirs", torch.einsum("jv,vck->jck", self.joint_regressor,
                                                          self.shapedirs))
+        self._init_sparse_lbs()
         self.joint_names = a.joint_names
         self.beta_names = a.beta_names
         self.asset = a
+
+    def _init_sparse_lbs(self):
+        """Pair arrays of the fast path: the P non-zero weights w_ik, sorted by bone k.
+
+        pair_vertex (P,) i;  pair_template (1, 4P) [w_ik T_i; w_ik];
+        pair_shapedirs (K, 4P) [w_ik S_i; 0];  bone_bounds: pairs of bone k
+        are [bone_bounds[k], bone_bounds[k + 1]).
+        """
+        W = self.lbs_weights
+        V, J, K = W.shape[0], W.shape[1], self.num_betas
+        vertex, bone = torch.nonzero(W, as_tuple=True)
+        order = torch.argsort(bone * V + vertex)
+        vertex, bone = vertex[order], bone[order]
+        w = W[vertex, bone][:, None]                                      # (P, 1)
+        P = vertex.numel()
+        template = torch.cat([w * self.v_template[vertex], w], 1)         # (P, 4)
+        dirs = torch.cat([w[..., None] * self.shapedirs[vertex],
+                          self.shapedirs.new_zeros(P, 1, K)], 1)          # (P, 4, K)
+        self.register_buffer("pair_vertex", vertex, persistent=False)
+        self.register_buffer("pair_template", template.reshape(1, 4 * P), persistent=False)
+        self.register_buffer("pair_shapedirs", dirs.permute(2, 0, 1).reshape(K, 4 * P).contiguous(),
+                             persistent=False)
+        counts = torch.bincount(bone, minlength=J).tolist()
+        self.bone_bounds = [0]
+        for n in counts:
+            self.bone_bounds.append(self.bone_bounds[-1] + n)
+
+    def _sparse_lbs(self, betas: torch.Tensor, transforms: torch.Tensor) -> torch.Tensor:
+        """x'_i = sum_k B_k^{3x4} ([w_ik T_i; w_ik] + [w_ik S_i; 0] beta).
+
+        betas (B, K), transforms (B, J, 4, 4) -> posed vertices (B, V, 3);
+        equals ``lbs(T + B_S(beta), W, transforms)`` to float rounding.
+        """
+        B, P, V = betas.shape[0], self.pair_vertex.numel(), self.num_vertices
+        points = torch.addmm(self.pair_template, betas, self.pair_shapedirs).view(B, P, 4)
+        bones = transforms[:, :, :3, :].transpose(2, 3)                   # (B, J, 4, 3)
+        b = self.bone_bounds
+        posed = torch.cat([torch.bmm(points[:, b[k]:b[k + 1]], bones[:, k]).transpose(0, 1)
+                           for k in range(len(b) - 1)], 0)                # (P, B, 3)
+        out = posed.new_zeros(V, B, 3).index_add_(0, self.pair_vertex, posed)
+        return out.transpose(0, 1).contiguous()
 
     @property
     def num_joints(self) -> int:
@@ -298,13 +371,16 @@ class BodyModel(torch.nn.Module):
         return v, j
 
     def forward(self, betas: torch.Tensor | None = None, pose: torch.Tensor | None = None,
-                transl: torch.Tensor | None = None) -> BodyOutput:
+                transl: torch.Tensor | None = None, lbs: Callable | None = None) -> BodyOutput:
         """Pose and shape the body.
 
         Args:
             betas: (B, K) shape coefficients (0 = average body); default zeros.
             pose: (B, J, 3) axis-angle per joint, root first; default rest pose.
             transl: (B, 3) optional global translation.
+            lbs: optional skinning function for this call (see the class
+                docstring); default the one given at construction, else the
+                sparse fast path.
         Returns:
             BodyOutput(vertices (B, V, 3), joints (B, J, 3), transforms (B, J, 4, 4)).
         """
@@ -319,9 +395,18 @@ class BodyModel(torch.nn.Module):
         if betas is None:
             betas = torch.zeros(B, self.num_betas, dtype=dtype)
         check_tensor("betas", betas, (B, self.num_betas), dtype=dtype)
-        v_shaped, j_rest = self.shaped(betas)
+        lbs_fn = lbs if lbs is not None else self.lbs_fn
+        if lbs_fn is not None and not callable(lbs_fn):
+            raise ValueError(f"lbs: expected a function lbs(points, weights, transforms), "
+                             f"got {type(lbs_fn).__name__}")
+        j_rest = self.j_template + torch.einsum("bk,jck->bjc", betas, self.j_shapedirs)
         joints, transforms = forward_kinematics(rodrigues(pose), j_rest, self.parents)
-        verts = lbs(v_shaped, self.lbs_weights, transforms)
+        if lbs_fn is None:
+            verts = self._sparse_lbs(betas, transforms)
+        else:
+            v_shaped, _ = self.shaped(betas)
+            verts = lbs_fn(v_shaped, self.lbs_weights, transforms)
+            check_tensor("lbs output", verts, (B, self.num_vertices, 3), dtype=dtype)
         if transl is not None:
             check_tensor("transl", transl, (B, 3), dtype=dtype)
             verts = verts + transl[:, None]
