@@ -22,17 +22,23 @@ an ``lbs`` function, e.g. a student's, which it then calls instead.
 
 Sparse posing (``BodyModel``'s fast path). After the 24-joint merge a vertex
 has on average 1.65 non-zero weights, so the dense (V x J) blend wastes most
-of its work. With the P = nnz(W) pairs (i, k) with w_ik > 0, sorted by bone k,
-and the shaped vertex x_i = T_i + S_i beta,
+of its work. Over the P = nnz(W) pairs p = (i, k) with w_ik > 0, sorted by
+bone k, with the shaped vertex x_i = T_i + sum_j beta_j S_ij and the 3x4 part
+[R_k | t_k] of B_k,
 
-    x'_i = sum_{k: w_ik > 0} B_k^{3x4} [w_ik x_i; w_ik]
-         = sum_{k: w_ik > 0} B_k^{3x4} ([w_ik T_i; w_ik] + [w_ik S_i; 0] beta)
+    x'_i = sum_{k: w_ik > 0} w_ik (R_k x_i + t_k)
+         = sum_{k: w_ik > 0} ( [w_ik T_i; w_ik] . [R_k | t_k]
+                               + sum_j w_ik S_ij . beta_j R_k )
 
-The weighted homogeneous pair points (B, P, 4) are one matmul of the betas
-with arrays precomputed from the asset, each bone's pairs are one batched
-(P_k x 4)(4 x 3) matmul, and a scatter-add over i sums the pairs of each
-vertex. J(beta) = R_J T + (R_J S) beta uses R_J S precomputed, so the shaped
-vertices are never formed. The result equals ``lbs`` to float rounding.
+The pair features F_p = [w_ik T_i, w_ik, w_ik S_i1..S_iK] (P x (4 + 3K)) are
+constant (precomputed from the asset); the bone matrices M_k ((4 + 3K) x 3B)
+stack [R_k | t_k]^T and beta_j R_k^T of all bodies. Each bone is then one
+matmul F_{p in k} M_k -> (P_k x 3B) and a scatter-add over i sums the pairs
+of each vertex: about P (4 + 3K) 3B multiply-adds instead of smplx's dense
+V J 16 B blend, and the shaped vertices are never formed. J(beta) =
+R_J T + (R_J S) beta uses R_J S precomputed (smplx regresses the joints from
+all V shaped vertices every call). The result equals ``lbs`` to float
+rounding (tests/test_body.py checks values and gradients).
 """
 from __future__ import annotations
 
@@ -313,9 +319,9 @@ class BodyModel(torch.nn.Module):
     def _init_sparse_lbs(self):
         """Pair arrays of the fast path: the P non-zero weights w_ik, sorted by bone k.
 
-        pair_vertex (P,) i;  pair_template (1, 4P) [w_ik T_i; w_ik];
-        pair_shapedirs (K, 4P) [w_ik S_i; 0];  bone_bounds: pairs of bone k
-        are [bone_bounds[k], bone_bounds[k + 1]).
+        pair_vertex (P,) the vertex i of each pair;  pair_features (P, 4 + 3K)
+        F_p = [w_ik T_i (3), w_ik, w_ik S_ik (3 x K, row-major)];  the pairs of
+        bone k are [bone_bounds[k], bone_bounds[k + 1]).
         """
         W = self.lbs_weights
         V, J, K = W.shape[0], W.shape[1], self.num_betas
@@ -323,33 +329,35 @@ class BodyModel(torch.nn.Module):
         order = torch.argsort(bone * V + vertex)
         vertex, bone = vertex[order], bone[order]
         w = W[vertex, bone][:, None]                                      # (P, 1)
-        P = vertex.numel()
-        template = torch.cat([w * self.v_template[vertex], w], 1)         # (P, 4)
-        dirs = torch.cat([w[..., None] * self.shapedirs[vertex],
-                          self.shapedirs.new_zeros(P, 1, K)], 1)          # (P, 4, K)
+        features = torch.cat([w * self.v_template[vertex], w,
+                              (w[..., None] * self.shapedirs[vertex]).reshape(-1, 3 * K)], 1)
         self.register_buffer("pair_vertex", vertex, persistent=False)
-        self.register_buffer("pair_template", template.reshape(1, 4 * P), persistent=False)
-        self.register_buffer("pair_shapedirs", dirs.permute(2, 0, 1).reshape(K, 4 * P).contiguous(),
-                             persistent=False)
-        counts = torch.bincount(bone, minlength=J).tolist()
+        self.register_buffer("pair_features", features.contiguous(), persistent=False)
         self.bone_bounds = [0]
-        for n in counts:
+        for n in torch.bincount(bone, minlength=J).tolist():
             self.bone_bounds.append(self.bone_bounds[-1] + n)
 
     def _sparse_lbs(self, betas: torch.Tensor, transforms: torch.Tensor) -> torch.Tensor:
-        """x'_i = sum_k B_k^{3x4} ([w_ik T_i; w_ik] + [w_ik S_i; 0] beta).
+        """x'_i = sum_{k: w_ik > 0} F_p M_k   (see the module docstring).
 
-        betas (B, K), transforms (B, J, 4, 4) -> posed vertices (B, V, 3);
-        equals ``lbs(T + B_S(beta), W, transforms)`` to float rounding.
+        Args:
+            betas: (B, K) shape coefficients.
+            transforms: (B, J, 4, 4) bone transforms B_k.
+        Returns:
+            (B, V, 3) posed vertices, equal to ``lbs(T + B_S(beta), W,
+            transforms)`` to float rounding.
         """
-        B, P, V = betas.shape[0], self.pair_vertex.numel(), self.num_vertices
-        points = torch.addmm(self.pair_template, betas, self.pair_shapedirs).view(B, P, 4)
-        bones = transforms[:, :, :3, :].transpose(2, 3)                   # (B, J, 4, 3)
+        B, J, K, V = betas.shape[0], transforms.shape[1], self.num_betas, self.num_vertices
+        rt = transforms[:, :, :3, :].permute(1, 3, 0, 2)                 # (J, 4, B, 3): [R|t]^T
+        beta_r = rt[:, :3, None] * betas.T[None, None, :, :, None]      # (J, 3, K, B, 3)
+        M = torch.cat([rt.reshape(J, 4, 3 * B), beta_r.reshape(J, 3 * K, 3 * B)], 1)
+        out = self.pair_features.new_zeros(V, 3 * B)
         b = self.bone_bounds
-        posed = torch.cat([torch.bmm(points[:, b[k]:b[k + 1]], bones[:, k]).transpose(0, 1)
-                           for k in range(len(b) - 1)], 0)                # (P, B, 3)
-        out = posed.new_zeros(V, B, 3).index_add_(0, self.pair_vertex, posed)
-        return out.transpose(0, 1).contiguous()
+        for k in range(J):
+            if b[k + 1] > b[k]:
+                out.index_add_(0, self.pair_vertex[b[k]:b[k + 1]],
+                               self.pair_features[b[k]:b[k + 1]] @ M[k])
+        return out.view(V, B, 3).transpose(0, 1).contiguous()
 
     @property
     def num_joints(self) -> int:
