@@ -27,8 +27,8 @@ bone k, with the shaped vertex x_i = T_i + sum_j beta_j S_ij and the 3x4 part
 [R_k | t_k] of B_k,
 
     x'_i = sum_{k: w_ik > 0} w_ik (R_k x_i + t_k)
-         = sum_{k: w_ik > 0} ( [w_ik T_i; w_ik] . [R_k | t_k]
-                               + sum_j w_ik S_ij . beta_j R_k )
+         = sum_{k: w_ik > 0} ( [R_k | t_k] [w_ik T_i; w_ik]
+                               + sum_j beta_j R_k (w_ik S_ij) )
 
 The pair features F_p = [w_ik T_i, w_ik, w_ik S_i1..S_iK] (P x (4 + 3K)) are
 constant (precomputed from the asset); the bone matrices M_k ((4 + 3K) x 3B)
