@@ -255,4 +255,6 @@ def test_stubs_score_zero_and_cheating_or_sequential_reptile_fail(graded):
     points, _ = graded
     assert sum(points["untouched"].values()) == 0
     assert points["cheater"]["09.reptile_step"] == 0 and points["cheater"]["09.reptile_update"] == 2
-    assert points["sequential"]["09.reptile_step"] == 0
+    # partial credit: chaining the subjects matches averaging only on cases with one subject or
+    # epsilon = 0, so it gets a share of the visible points, never the exercise
+    assert points["sequential"]["09.reptile_step"] < 5 / 2

@@ -13,9 +13,11 @@ import time
 from pathlib import Path
 
 import pytest
+import torch
 
 from browsing import changed, not_blank
 from servers import vatutor_server
+from vatutor.exercises import check
 
 ROOT = Path(__file__).resolve().parents[2]
 TOKEN = "vatutor-browser-test"
@@ -175,6 +177,13 @@ def rodrigues(rotvec):
 '''
 
 
+def wrong_rodrigues():
+    """WRONG_RODRIGUES as a function of this process, for check()."""
+    namespace = {"torch": torch}
+    exec(WRONG_RODRIGUES, namespace)
+    return namespace["rodrigues"]
+
+
 def test_lecture_03_live(browser, lab, shots):
     base, home = lab
     page = browser.contexts[0].new_page()
@@ -247,12 +256,15 @@ def test_lecture_03_live(browser, lab, shots):
         wait_idle(page, 60, expect_all=False)
         feedback = page.evaluate(OUTPUT_TEXT, chk)
         lines = [line.strip() for line in feedback.lower().splitlines() if line.strip()]
-        assert lines[0] == "03.rodrigues: not yet (1/4 cases, 0/2 points)", feedback
+        # the same verdicts as check() in this process (the visible cases are the spec's)
+        expected = check("03.rodrigues", wrong_rodrigues(), quiet=True)
+        n_pass, n_cases = sum(v.passed for v in expected.verdicts), len(expected.verdicts)
+        assert lines[0] == f"03.rodrigues: not yet ({n_pass}/{n_cases} cases, 0/2 points)", feedback
         failed = [line for line in lines if line.startswith(("\u2718", "fail"))]
         passed = [line for line in lines if line.startswith(("\u2714", "ok"))]
-        assert len(failed) == 3 and len(passed) == 1, feedback
+        assert len(failed) == n_cases - n_pass and len(passed) == n_pass, feedback
         assert "90 deg about z" in failed[0] and "(expected 0, got 1)" in failed[0], feedback
-        assert "zero rotation" in passed[0], feedback
+        assert any("zero rotation" in line and "does not carry gradients" in line for line in failed), feedback
         page.screenshot(path=str(shots / "03_feedback.png"))
         print(f"lecture 03 ran in {ran:.0f} s wall")
     finally:
