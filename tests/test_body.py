@@ -164,6 +164,76 @@ def test_shape_changes_height_and_joints(body64):
     assert (out.joints[1] - out.joints[0]).norm(dim=-1).max() > 0.05
 
 
+# ---------------------------------------------------------------- the fast path and an injected lbs
+
+def random_pose_and_betas(B, seed, dtype):
+    g = torch.Generator().manual_seed(seed)
+    return (torch.randn(B, 24, 3, generator=g, dtype=dtype) * 0.8,
+            torch.randn(B, 6, generator=g, dtype=dtype) * 1.5)
+
+
+@pytest.mark.parametrize("dtype,atol", [(F64, 1e-10), (torch.float32, 2e-6)])
+def test_fast_path_equals_textbook_lbs(dtype, atol):
+    fast, slow = bm.BodyModel(dtype=dtype, sparse=True), bm.BodyModel(dtype=dtype, lbs=bm.lbs)
+    assert fast.lbs_fn is None and fast.pair_vertex.numel() == int((fast.lbs_weights > 0).sum())
+    for B, seed in [(1, 0), (5, 1), (16 if dtype == F64 else 64, 2)]:
+        pose, betas = random_pose_and_betas(B, seed, dtype)
+        transl = torch.randn(B, 3, generator=torch.Generator().manual_seed(seed), dtype=dtype)
+        a, b = fast(betas, pose, transl), slow(betas, pose, transl)
+        for x, y in zip(a, b):
+            assert x.shape == y.shape and x.is_contiguous()
+            np.testing.assert_allclose(x, y, atol=atol, rtol=0)
+        # the per-call keyword picks the textbook formula too
+        np.testing.assert_allclose(fast(betas, pose, transl, lbs=bm.lbs).vertices, b.vertices, atol=0)
+
+
+def test_fast_path_gradients_equal_textbook_lbs(body64):
+    slow = bm.BodyModel(dtype=F64, lbs=bm.lbs)
+    pose, betas = random_pose_and_betas(3, 7, F64)
+    probe = torch.randn(3, body64.num_vertices, 3, generator=torch.Generator().manual_seed(8), dtype=F64)
+    grads = []
+    fast = bm.BodyModel(dtype=F64, sparse=True)
+    for model in (fast, slow):
+        p, b = pose.clone().requires_grad_(), betas.clone().requires_grad_()
+        out = model(b, p)
+        ((out.vertices * probe).sum() + out.joints.square().sum()).backward()
+        grads.append((p.grad, b.grad))
+    assert grads[0][0].abs().max() > 1e-3 and grads[0][1].abs().max() > 1e-3   # not vacuous
+    np.testing.assert_allclose(grads[0][0], grads[1][0], atol=1e-8, rtol=1e-8)
+    np.testing.assert_allclose(grads[0][1], grads[1][1], atol=1e-8, rtol=1e-8)
+    small_p, small_b = (0.5 * pose[:1]).requires_grad_(), betas[:1].clone().requires_grad_()
+    assert torch.autograd.gradcheck(lambda p, b: fast(b, p).vertices[0, ::500], (small_p, small_b))
+
+
+def test_injected_lbs_is_called_and_used():
+    calls = []
+
+    def student_lbs(points, weights, transforms):
+        calls.append((tuple(points.shape), tuple(weights.shape), tuple(transforms.shape)))
+        return bm.lbs(points, weights, transforms) + 1.0   # marked, so its output is seen
+
+    body = bm.BodyModel(lbs=student_lbs)
+    pose, betas = random_pose_and_betas(2, 3, torch.float32)
+    out = body(betas, pose)
+    V = body.num_vertices
+    assert calls == [((2, V, 3), (V, 24), (2, 24, 4, 4))]
+    np.testing.assert_allclose(out.vertices - 1.0, bm.BodyModel()(betas, pose).vertices, atol=2e-6)
+    # the per-call keyword overrides the default, once
+    plain = bm.BodyModel()
+    plain(betas, pose, lbs=student_lbs)
+    assert len(calls) == 2
+    plain(betas, pose)
+    assert len(calls) == 2
+
+
+def test_injected_lbs_bad_output_or_not_callable():
+    with pytest.raises(ValueError, match="lbs: expected a function"):
+        bm.BodyModel(lbs="lbs")
+    body = bm.BodyModel(lbs=lambda p, w, T: p[:, :10])
+    with pytest.raises(ValueError, match=r"lbs output: expected shape \(1, 13348, 3\)"):
+        body()
+
+
 # ---------------------------------------------------------------- bad input
 
 @pytest.mark.parametrize("call,match", [
@@ -207,3 +277,13 @@ def test_candy_wrapper_collapse_grows_with_twist():
     assert values[0] == pytest.approx(1.0)
     assert all(b < a for a, b in zip(values, values[1:]))   # monotone shrinking
     assert values[-1] < 0.6                                   # a near half turn collapses the wrist
+
+
+def test_default_body_model_is_the_textbook_formula():
+    """Without sparse=True the model calls lbs() itself: the seeded lecture results rest on it."""
+    pose, betas = random_pose_and_betas(3, 11, torch.float32)
+    body = bm.BodyModel()
+    assert not body.sparse and not hasattr(body, "pair_vertex")
+    v_shaped, _ = body.shaped(betas)
+    out = body(betas, pose)
+    np.testing.assert_array_equal(out.vertices, bm.lbs(v_shaped, body.lbs_weights, out.transforms))

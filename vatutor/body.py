@@ -16,13 +16,39 @@ by ``tools/build_body_asset.py``. Unlike SMPL there are no pose blend
 shapes, so M is plain LBS of the shaped template.
 
 Functional core (pure, batched, smplx ``lbs.py`` conventions):
-``rodrigues``, ``forward_kinematics``, ``lbs``. ``BodyModel`` wraps them.
+``rodrigues``, ``forward_kinematics``, ``lbs``. ``BodyModel`` wraps them;
+it calls ``lbs`` (or an ``lbs`` function it is given, e.g. a student's), and
+with ``sparse=True`` it poses with a sparse form of the same formula (below),
+about 4x faster than smplx at one thread. The sparse path is opt-in for now:
+it differs from ``lbs`` by float rounding (about 1e-6 m), which is enough to
+move some seeded lecture results, so it becomes the default only once those
+are re-measured with it.
+
+Sparse posing (``BodyModel(sparse=True)``). After the 24-joint merge a vertex
+has on average 1.65 non-zero weights, so the dense (V x J) blend wastes most
+of its work. Over the P = nnz(W) pairs p = (i, k) with w_ik > 0, sorted by
+bone k, with the shaped vertex x_i = T_i + sum_j beta_j S_ij and the 3x4 part
+[R_k | t_k] of B_k,
+
+    x'_i = sum_{k: w_ik > 0} w_ik (R_k x_i + t_k)
+         = sum_{k: w_ik > 0} ( [R_k | t_k] [w_ik T_i; w_ik]
+                               + sum_j beta_j R_k (w_ik S_ij) )
+
+The pair features F_p = [w_ik T_i, w_ik, w_ik S_i1..S_iK] (P x (4 + 3K)) are
+constant (precomputed from the asset); the bone matrices M_k ((4 + 3K) x 3B)
+stack [R_k | t_k]^T and beta_j R_k^T of all bodies. Each bone is then one
+matmul F_{p in k} M_k -> (P_k x 3B) and a scatter-add over i sums the pairs
+of each vertex: about P (4 + 3K) 3B multiply-adds instead of smplx's dense
+V J 16 B blend, and the shaped vertices are never formed. J(beta) =
+R_J T + (R_J S) beta uses R_J S precomputed (smplx regresses the joints from
+all V shaped vertices every call). The result equals ``lbs`` to float
+rounding (tests/test_body.py checks values and gradients).
 """
 from __future__ import annotations
 
 import functools
 from pathlib import Path
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import numpy as np
 import torch
@@ -146,6 +172,9 @@ def lbs(points: torch.Tensor, weights: torch.Tensor, transforms: torch.Tensor) -
     return (T[..., :3, :3] @ points[..., None])[..., 0] + T[..., :3, 3]
 
 
+_lbs = lbs   # BodyModel's keyword arguments named ``lbs`` shadow the function
+
+
 def _homogeneous(R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
     """[R | t; 0 0 0 1].  R (..., 3, 3), t (..., 3) -> (..., 4, 4)."""
     top = torch.cat([R, t[..., None]], -1)
@@ -257,10 +286,27 @@ class BodyModel(torch.nn.Module):
     >>> body = BodyModel()
     >>> out = body(betas=torch.zeros(1, body.num_betas), pose=torch.zeros(1, body.num_joints, 3))
     >>> out.vertices.shape          # (1, V, 3)
+
+    Args:
+        asset: the arrays to use (default: the shipped ``body.npz``).
+        dtype: float dtype of all buffers.
+        lbs: optional skinning function ``lbs(points (B, V, 3), weights (V, J),
+            transforms (B, J, 4, 4)) -> (B, V, 3)`` with the signature of
+            :func:`lbs` (default: :func:`lbs` itself). When given (e.g. a
+            student's exercise 03.lbs), forward forms the shaped vertices and
+            calls it.
+        sparse: pose with the sparse fast path (module docstring) when no
+            ``lbs`` function is given; its arrays are precomputed here from the
+            asset, so changing the buffers afterwards does not update them.
     """
 
-    def __init__(self, asset: BodyAsset | None = None, dtype: torch.dtype = torch.float32):
+    def __init__(self, asset: BodyAsset | None = None, dtype: torch.dtype = torch.float32,
+                 lbs: Callable | None = None, sparse: bool = False):
         super().__init__()
+        if lbs is not None and not callable(lbs):
+            raise ValueError(f"lbs: expected a function lbs(points, weights, transforms), "
+                             f"got {type(lbs).__name__}")
+        self.lbs_fn = lbs
         a = asset if asset is not None else load()
         t = lambda x: torch.as_tensor(x, dtype=dtype)  # noqa: E731
         self.register_buffer("v_template", t(a.vertices))
@@ -274,9 +320,55 @@ class BodyModel(torch.nn.Module):
         self.register_buffer("j_template", self.joint_regressor @ self.v_template)
         self.register_buffer("j_shapedirs", torch.einsum("jv,vck->jck", self.joint_regressor,
                                                          self.shapedirs))
+        self.sparse = bool(sparse)
+        if self.sparse:
+            self._init_sparse_lbs()
         self.joint_names = a.joint_names
         self.beta_names = a.beta_names
         self.asset = a
+
+    def _init_sparse_lbs(self):
+        """Pair arrays of the fast path: the P non-zero weights w_ik, sorted by bone k.
+
+        pair_vertex (P,) the vertex i of each pair;  pair_features (P, 4 + 3K)
+        F_p = [w_ik T_i (3), w_ik, w_ik S_ik (3 x K, row-major)];  the pairs of
+        bone k are [bone_bounds[k], bone_bounds[k + 1]).
+        """
+        W = self.lbs_weights
+        V, J, K = W.shape[0], W.shape[1], self.num_betas
+        vertex, bone = torch.nonzero(W, as_tuple=True)
+        order = torch.argsort(bone * V + vertex)
+        vertex, bone = vertex[order], bone[order]
+        w = W[vertex, bone][:, None]                                      # (P, 1)
+        features = torch.cat([w * self.v_template[vertex], w,
+                              (w[..., None] * self.shapedirs[vertex]).reshape(-1, 3 * K)], 1)
+        self.register_buffer("pair_vertex", vertex, persistent=False)
+        self.register_buffer("pair_features", features.contiguous(), persistent=False)
+        self.bone_bounds = [0]
+        for n in torch.bincount(bone, minlength=J).tolist():
+            self.bone_bounds.append(self.bone_bounds[-1] + n)
+
+    def _sparse_lbs(self, betas: torch.Tensor, transforms: torch.Tensor) -> torch.Tensor:
+        """x'_i = sum_{k: w_ik > 0} F_p M_k   (see the module docstring).
+
+        Args:
+            betas: (B, K) shape coefficients.
+            transforms: (B, J, 4, 4) bone transforms B_k.
+        Returns:
+            (B, V, 3) posed vertices, equal to ``lbs(T + B_S(beta), W,
+            transforms)`` to float rounding.
+        """
+        B, J, K, V = betas.shape[0], transforms.shape[1], self.num_betas, self.num_vertices
+        rt = transforms[:, :, :3, :].permute(1, 3, 0, 2)                 # (J, 4, B, 3): [R|t]^T
+        beta_r = rt[:, :3, None] * betas.T[None, None, :, :, None]      # (J, 3, K, B, 3)
+        M = torch.cat([rt.reshape(J, 4, 3 * B), beta_r.reshape(J, 3 * K, 3 * B)], 1)
+        out = self.pair_features.new_zeros(V, 3 * B)
+        b = self.bone_bounds
+        for k in range(J):
+            if b[k + 1] > b[k]:
+                out.index_add_(0, self.pair_vertex[b[k]:b[k + 1]],
+                               self.pair_features[b[k]:b[k + 1]] @ M[k])
+        return out.view(V, B, 3).transpose(0, 1).contiguous()
 
     @property
     def num_joints(self) -> int:
@@ -298,13 +390,17 @@ class BodyModel(torch.nn.Module):
         return v, j
 
     def forward(self, betas: torch.Tensor | None = None, pose: torch.Tensor | None = None,
-                transl: torch.Tensor | None = None) -> BodyOutput:
+                transl: torch.Tensor | None = None, lbs: Callable | None = None) -> BodyOutput:
         """Pose and shape the body.
 
         Args:
             betas: (B, K) shape coefficients (0 = average body); default zeros.
             pose: (B, J, 3) axis-angle per joint, root first; default rest pose.
             transl: (B, 3) optional global translation.
+            lbs: optional skinning function for this call (see the class
+                docstring); default the one given at construction, else the
+                sparse fast path if the model was built with ``sparse=True``,
+                else :func:`lbs`.
         Returns:
             BodyOutput(vertices (B, V, 3), joints (B, J, 3), transforms (B, J, 4, 4)).
         """
@@ -319,9 +415,19 @@ class BodyModel(torch.nn.Module):
         if betas is None:
             betas = torch.zeros(B, self.num_betas, dtype=dtype)
         check_tensor("betas", betas, (B, self.num_betas), dtype=dtype)
-        v_shaped, j_rest = self.shaped(betas)
+        lbs_fn = lbs if lbs is not None else self.lbs_fn
+        if lbs_fn is not None and not callable(lbs_fn):
+            raise ValueError(f"lbs: expected a function lbs(points, weights, transforms), "
+                             f"got {type(lbs_fn).__name__}")
+        j_rest = self.j_template + torch.einsum("bk,jck->bjc", betas, self.j_shapedirs)
         joints, transforms = forward_kinematics(rodrigues(pose), j_rest, self.parents)
-        verts = lbs(v_shaped, self.lbs_weights, transforms)
+        if lbs_fn is None and self.sparse:
+            verts = self._sparse_lbs(betas, transforms)
+        else:
+            lbs_fn = _lbs if lbs_fn is None else lbs_fn
+            v_shaped, _ = self.shaped(betas)
+            verts = lbs_fn(v_shaped, self.lbs_weights, transforms)
+            check_tensor("lbs output", verts, (B, self.num_vertices, 3), dtype=dtype)
         if transl is not None:
             check_tensor("transl", transl, (B, 3), dtype=dtype)
             verts = verts + transl[:, None]
