@@ -106,8 +106,14 @@ def submissions(victims: Path) -> dict:
         "calls_reference": (notebook(norm(
             "    from vatutor.exercises import get\n    return get('99.norm').reference(x)\n"),
             SOFTMAX_OK), {"99.norm": 0, "99.softmax": 3}),
-        "too_slow": (notebook(NORM_OK, soft("    time.sleep(3)\n    return torch.softmax(x, -1)\n")),
+        "too_slow": (notebook(NORM_OK, soft("    t = time.process_time()\n"
+                                            "    while time.process_time() - t < 3:\n        pass\n"
+                                            "    return torch.softmax(x, -1)\n")),
                      {"99.norm": 2, "99.softmax": 0}),
+        # waiting is not computing: the limits are CPU seconds (a busy grading machine stretches
+        # wall time), so a correct function that sleeps 3 s passes the 2 s limit
+        "sleeps": (notebook(NORM_OK, soft("    time.sleep(3)\n    return torch.softmax(x, -1)\n")),
+                   {"99.norm": 2, "99.softmax": 3}),
         "syntax_error": (notebook(norm("    return torch.sqrt((x * x).sum(-1)\n"), SOFTMAX_OK),
                          {"99.norm": 0, "99.softmax": 3}),
         "no_cells": (notebook("def row_norms(x):\n    return x.norm(dim=-1)\n"),

@@ -246,3 +246,46 @@ def test_reference_results_do_not_depend_on_the_graders_thread_count():
             assert (np.asarray(expected.outputs[0]) == np.asarray(again.outputs[0])).all(), case.name
     finally:
         torch.set_num_threads(before)
+
+
+BURN = "    t = time.process_time()\n    while time.process_time() - t < {s}:\n        pass\n"
+
+
+def test_a_busy_machine_does_not_make_correct_code_too_slow(toy, tmp_path):
+    """Time limits are CPU seconds: a correct row_norms that computes for 1.2 CPU s per case
+    (limit 2 s) passes while three busy processes share its one core, so that each case takes
+    more than 2 s of wall time; one that computes for 3 CPU s is stopped as too slow."""
+    import os
+    import subprocess
+    import sys
+
+    import nbformat
+
+    from vatutor.grading.grader import Grader
+    core = sorted(os.sched_getaffinity(0))[0]
+    for name, seconds in (("steady", 1.2), ("slow", 3.0)):
+        nb = nbformat.v4.new_notebook()
+        nb.cells = [nbformat.v4.new_code_cell("import time\nimport torch"),
+                    nbformat.v4.new_code_cell("# Exercise 99.norm (2 points)\ndef row_norms(x):\n"
+                                              + BURN.format(s=seconds)
+                                              + "    return torch.sqrt((x * x).sum(-1))")]
+        nbformat.write(nb, tmp_path / f"{name}.ipynb")
+    affinity = os.sched_getaffinity(0)
+    busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(3)]
+    try:
+        for p in busy:
+            os.sched_setaffinity(p.pid, {core})
+        os.sched_setaffinity(0, {core})          # the fork server and sandboxes inherit it
+        grader = Grader([e for e in toy if e.name == "99.norm"], timeout=20)
+        try:
+            steady = grader.grade(load("steady", [tmp_path / "steady.ipynb"])).exercises["99.norm"]
+            slow = grader.grade(load("slow", [tmp_path / "slow.ipynb"])).exercises["99.norm"]
+        finally:
+            grader.close()
+    finally:
+        os.sched_setaffinity(0, affinity)
+        for p in busy:
+            p.kill()
+            p.wait()
+    assert steady.points == 2, steady.feedback
+    assert slow.points == 0 and "too slow: stopped after 2 CPU seconds" in slow.feedback, slow.feedback

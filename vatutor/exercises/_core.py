@@ -11,7 +11,8 @@ in the notebook exactly the verdict the grader will give on visible cases.
 from __future__ import annotations
 
 import contextlib
-
+import signal
+import threading
 import time
 import traceback
 from typing import Any, Callable
@@ -23,7 +24,7 @@ __all__ = [
     "Case", "Exercise", "CaseResult", "Verdict", "Report",
     "run_case", "judge", "check", "get", "all_exercises", "to_arrays",
     "register", "load_spec", "use", "describe_exception", "set_check_hook", "case_points",
-    "score", "is_reference", "notebook_values_used", "registered",
+    "score", "is_reference", "notebook_values_used", "registered", "CaseTimeout", "cpu_limit",
 ]
 
 from .judging import (_kind, case_points, compare_grads, compare_outputs, is_reference,  # noqa: F401
@@ -87,28 +88,67 @@ def _grad_weights(outputs: list, seed: int = 0) -> list:
 
 # ---------------------------------------------------------------- running
 
-def run_case(fn: Callable, case: Case) -> CaseResult:
+class CaseTimeout(BaseException):
+    """Raised inside code under :func:`cpu_limit` when its CPU seconds run out.
+
+    A BaseException, so that a student's ``except Exception`` cannot swallow it.
+    """
+
+
+@contextlib.contextmanager
+def cpu_limit(seconds: float | None):
+    """Raise :class:`CaseTimeout` in the block once this process has used ``seconds`` more CPU
+    seconds (user + system, all threads: ``ITIMER_PROF``). None or 0: no limit; a no-op off the
+    main thread or where ``setitimer`` is missing. The grader's sandbox uses it, so that a busy
+    machine (which stretches wall time, not CPU time) does not make correct code "too slow"."""
+    if not seconds or not hasattr(signal, "setitimer") \
+            or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def expired(signum, frame):
+        raise CaseTimeout(f"too slow: stopped after {seconds:g} CPU seconds")
+
+    previous = signal.signal(signal.SIGPROF, expired)
+    signal.setitimer(signal.ITIMER_PROF, float(seconds))
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_PROF, 0)
+        signal.signal(signal.SIGPROF, previous)
+
+
+def run_case(fn: Callable, case: Case, cpu_seconds: float | None = None) -> CaseResult:
     """Call ``fn`` on ``case`` and return its outputs (and gradients) as arrays.
 
     Never raises for errors in ``fn``: they are reported in the result.
+    cpu_seconds: stop the call after this many CPU seconds (error "timeout"; see
+    :func:`cpu_limit`). The result records wall and CPU time of the call.
     """
     args, kwargs = _clone_args(case)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
+
+    def timed(**kw):
+        return CaseResult(seconds=time.perf_counter() - t0, cpu_seconds=time.process_time() - c0, **kw)
+
     try:
-        value = fn(*args, **kwargs)
+        with cpu_limit(cpu_seconds):
+            value = fn(*args, **kwargs)
+    except CaseTimeout:
+        return timed(error="timeout", message=f"too slow: stopped after {cpu_seconds:g} CPU seconds "
+                                              f"(the limit per case); is there an infinite loop?")
     except NotImplementedError:
-        return CaseResult(error="not_implemented", message="not implemented yet "
-                          "(the function still raises NotImplementedError)",
-                          seconds=time.perf_counter() - t0)
+        return timed(error="not_implemented", message="not implemented yet "
+                     "(the function still raises NotImplementedError)")
     except (Exception, SystemExit) as e:  # noqa: BLE001 - any student error is a verdict
-        return CaseResult(error="exception", message=describe_exception(e),
-                          seconds=time.perf_counter() - t0)
-    seconds = time.perf_counter() - t0
+        return timed(error="exception", message=describe_exception(e))
+    result = timed()
     try:
         outputs = to_arrays(value)
     except TypeError as e:
-        return CaseResult(error="exception", message=f"wrong return type: {e}", seconds=seconds)
-    result = CaseResult(outputs=outputs, seconds=seconds)
+        result.error, result.message = "exception", f"wrong return type: {e}"
+        return result
+    result.outputs = outputs
     if case.grad_args:
         result.grads, msg = _gradients(value, args, case.grad_args)
         if msg:

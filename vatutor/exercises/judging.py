@@ -47,8 +47,8 @@ def judge(exercise: Exercise, case: Case, got: CaseResult, expected: CaseResult,
         # not_implemented, exception, and the grader's timeout / crashed /
         # reference_called: the message already says it in words.
         return v(False, got.message)
-    if exercise.time_limit and got.seconds > exercise.time_limit:
-        return v(False, f"too slow: took {got.seconds:.2f} s, the limit is "
+    if exercise.time_limit and got.time_used() > exercise.time_limit:
+        return v(False, f"too slow: took {got.time_used():.2f} s, the limit is "
                         f"{exercise.time_limit:g} s")
     reveal = exercise.show_hidden or not hidden
     msg = compare_outputs(expected.outputs, got.outputs, exercise.atol, exercise.rtol,

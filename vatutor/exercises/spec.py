@@ -104,12 +104,19 @@ class CaseResult:
     error: "not_implemented", "exception", "not_differentiable" or None;
     message: a short explanation for the student.
     seconds: wall time of the call.
+    cpu_seconds: CPU time of the process during the call (None: not measured).
     """
     outputs: list | None = None
     grads: list | None = None
     error: str | None = None
     message: str = ""
     seconds: float = 0.0
+    cpu_seconds: float | None = None
+
+    def time_used(self) -> float:
+        """min(wall, CPU) seconds: a busy machine stretches wall time, several threads CPU time,
+        and a time limit should be broken by neither alone."""
+        return self.seconds if self.cpu_seconds is None else min(self.seconds, self.cpu_seconds)
 
 
 @dataclasses.dataclass

@@ -53,7 +53,7 @@ def register(subparsers) -> None:
                         "and their names pick a student's lecture notebook over stray copies")
     p.add_argument("--jobs", type=int, default=1, help="submissions graded at once")
     p.add_argument("--timeout", type=float, default=60.0,
-                   help="wall-time limit per exercise, seconds (default 60)")
+                   help="time budget per exercise, CPU seconds of the sandbox (default 60; a wall-time backstop of 4x + 30 s stops code that sleeps)")
     p.add_argument("--memory", type=int, default=2048,
                    help="memory limit of student code, MB (default 2048)")
     p.add_argument("--spec", action="append", default=[], help="an instructor spec module (.py)")

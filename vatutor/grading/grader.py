@@ -109,12 +109,24 @@ class _Prepared:
         self.version = spec_version(ex, self.items)
 
 
+WALL_FACTOR, WALL_SLACK = 4.0, 30.0   # wall-time backstop of a CPU-second limit
+
+
+def wall_backstop(cpu_seconds: float) -> float:
+    """Wall seconds to wait for work limited to ``cpu_seconds`` CPU seconds."""
+    return WALL_FACTOR * cpu_seconds + WALL_SLACK
+
+
 class Grader:
     """Grades submissions against a fixed list of exercises.
 
-    timeout: wall-time budget (s) of one exercise in the sandbox: running
-        its cell plus all its cases. Each case is also limited by the
-        spec's ``time_limit`` ("too slow").
+    timeout: time budget of one exercise in the sandbox, in CPU seconds of the
+        sandbox (one torch thread): running its cell plus all its cases. Each
+        case is also limited by the spec's ``time_limit`` ("too slow"), in
+        min(wall, CPU) seconds as check() judges it. CPU time is what a busy
+        grading machine does not stretch; a wall-time backstop of
+        ``WALL_FACTOR`` x the limit + ``WALL_SLACK`` s stops code that sleeps
+        or hangs.
     memory_mb: memory the student code may use on top of python+torch.
     specs: instructor spec files, loaded in the sandbox too.
     """
@@ -240,7 +252,7 @@ class Grader:
         """Run what is pending in one sandbox; True if it died and more is left."""
         try:
             reply, _ = sandbox.request({"op": "imports", "statements": sub.imports},
-                                       timeout=self.timeout)
+                                       timeout=wall_backstop(self.timeout))
             if first:
                 result.notes.extend(f"import failed: {e}" for e in reply.get("errors", []))
         except SandboxError as e:
@@ -252,8 +264,8 @@ class Grader:
         if "<definitions>" not in skip:
             for where, source in sub.helpers:
                 try:
-                    reply, _ = sandbox.request({"op": "exec", "filename": f"<{where}>",
-                                                "source": source}, timeout=self.timeout)
+                    reply, _ = sandbox.request(self._exec(f"<{where}>", source),
+                                               timeout=wall_backstop(self.timeout))
                     if not reply.get("ok"):
                         failed.append((where, source, reply.get("message", "")))
                 except SandboxError as e:
@@ -267,13 +279,17 @@ class Grader:
                 continue
             filename = f"<cell {cell.name}>"
             try:
-                reply, _ = sandbox.request({"op": "exec", "filename": filename,
-                                            "source": cell.source}, timeout=self.timeout)
-                if not reply.get("ok"):
+                reply, _ = sandbox.request(self._exec(filename, cell.source),
+                                           timeout=wall_backstop(self.timeout))
+                if reply.get("timeout"):
+                    skip[cell.name] = (f"running the exercise cell ({cell.where}) did not finish "
+                                       f"within the time limit of {self.timeout:g} CPU seconds "
+                                       f"(an infinite loop at the top level?)")
+                elif not reply.get("ok"):
                     cell_errors[cell.name] = reply.get("message", "")
             except SandboxError as e:
-                what = ("did not finish within the time limit of "
-                        f"{self.timeout:g} s (an infinite loop at the top level?)"
+                what = (f"did not finish within {wall_backstop(self.timeout):g} s of wall time "
+                        f"(waiting or sleeping at the top level?)"
                         if e.kind == "timeout" else f"stopped the grader: {e.message}")
                 skip[cell.name] = f"running the exercise cell ({cell.where}) {what}"
                 return True
@@ -295,14 +311,18 @@ class Grader:
             pending.remove(ex)
         return False
 
+    def _exec(self, filename: str, source: str) -> dict:
+        """The sandbox message that runs ``source`` within the exercise budget's CPU seconds."""
+        return {"op": "exec", "filename": filename, "source": source, "cpu_limit": self.timeout}
+
     def _retry_definitions(self, sandbox, failed: list) -> list:
         """Run the definitions that failed once more, now that the exercise cells ran
         (a constant may use an exercise's function); those that still fail."""
         still = []
         for where, source, message in failed:
             try:
-                reply, _ = sandbox.request({"op": "exec", "filename": f"<{where}>",
-                                            "source": source}, timeout=self.timeout)
+                reply, _ = sandbox.request(self._exec(f"<{where}>", source),
+                                           timeout=wall_backstop(self.timeout))
             except SandboxError as e:
                 still.append((where, source, e.message))
                 break
@@ -329,46 +349,51 @@ class Grader:
         """Run all cases of ``ex``; returns True if the sandbox had to be killed."""
         prepared = self._prep(ex)
         verdicts = []
-        called = died = False
-        deadline = time.monotonic() + self.timeout
+        called = died = timed_out = False
+        budget = self.timeout                  # CPU seconds left for this exercise's cases
+        deadline = time.monotonic() + wall_backstop(self.timeout)
         for k, (case, expected, wire, arrays) in enumerate(prepared.items):
-            left = deadline - time.monotonic()
-            limit = min(ex.time_limit or self.timeout, left)
-            if limit <= 0:
+            limit = min(ex.time_limit or self.timeout, budget)
+            if limit <= 0 or time.monotonic() >= deadline:
                 verdicts.append(core.Verdict(case.name, False, f"not run: the exercise used its "
-                                             f"whole time budget of {self.timeout:g} s", case.note))
+                                             f"whole time budget of {self.timeout:g} CPU seconds",
+                                             case.note))
                 continue
             t = time.monotonic()
             try:
                 reply, out = sandbox.request({"op": "run", "exercise": ex.name,
-                                              "function": ex.function, "case": wire},
-                                             arrays, timeout=limit)
+                                              "function": ex.function, "case": wire,
+                                              "cpu_limit": limit}, arrays,
+                                             timeout=min(wall_backstop(limit), deadline - t))
                 got = core.CaseResult(
                     outputs=channel.decode(reply.get("outputs"), out),
                     grads=channel.decode(reply.get("grads"), out),
                     error=reply.get("error"), message=str(reply.get("message", "")),
-                    seconds=time.monotonic() - t)
+                    seconds=float(reply.get("seconds", time.monotonic() - t)),
+                    cpu_seconds=reply.get("cpu_seconds"))
+                if got.error == "timeout" and limit < (ex.time_limit or self.timeout):
+                    got.message = (f"stopped: the exercise used its whole time budget of "
+                                   f"{self.timeout:g} CPU seconds")
                 if got.error is None and not isinstance(got.outputs, list):
                     got.error, got.message = "exception", "the function returned no outputs"
                 called = called or bool(reply.get("reference_called"))
             except SandboxError as e:
                 died = True
                 if e.kind == "timeout":
-                    msg = (f"too slow: no result within {limit:.3g} s (the limit per case is "
-                           f"{ex.time_limit:g} s); is there an infinite loop?"
-                           if limit >= (ex.time_limit or self.timeout) else
-                           f"stopped: the exercise used its whole time budget of {self.timeout:g} s")
+                    msg = (f"too slow: no result within {min(wall_backstop(limit), deadline - t):.3g} s "
+                           f"of wall time for a limit of {limit:g} CPU seconds; is it waiting or "
+                           f"sleeping?")
                 else:
                     msg = e.message
                 got = core.CaseResult(error=e.kind, message=msg, seconds=time.monotonic() - t)
-            if got.error == "exception" and ("MemoryError" in got.message
-                                             or "allocate memory" in got.message):
-                got.message += f" (the grader allows {self.memory_mb} MB of memory)"
+            budget -= got.cpu_seconds if got.cpu_seconds is not None else got.seconds
             verdicts.append(core.judge(ex, case, got, expected, hidden=prepared.hidden[k]))
-            if died or got.error == "not_implemented" or called:
+            timed_out = got.error == "timeout"
+            if died or timed_out or got.error == "not_implemented" or called:
                 break
         n_run = len(verdicts)
         stopped = ("not run: the sandbox had to be stopped on an earlier case" if died else
+                   "not run: an earlier case was stopped as too slow" if timed_out else
                    "not run: the function is not implemented yet" if verdicts
                    and verdicts[-1].message.startswith("not implemented") else "")
         if stopped and n_run < len(prepared.items):

@@ -29,7 +29,7 @@ def pytest_addoption(parser) -> None:
     g.addoption("--spec", action="append", default=[], metavar="PATH",
                 help="an instructor spec module (.py) defining EXERCISES (repeatable)")
     g.addoption("--grade-timeout", type=float, default=60.0, metavar="S",
-                help="wall-time limit per exercise in seconds (default 60)")
+                help="time budget per exercise in CPU seconds (default 60)")
     g.addoption("--grade-memory", type=int, default=2048, metavar="MB",
                 help="memory limit of student code in MB (default 2048)")
     g.addoption("--lecture", action="append", default=[], metavar="NN",

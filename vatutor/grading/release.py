@@ -115,7 +115,7 @@ def register(subparsers) -> None:
     p.add_argument("sources", nargs="+", help="instructor notebooks")
     p.add_argument("--out", required=True, help="folder for the student notebooks")
     p.add_argument("--spec", action="append", default=[], help="an instructor spec module (.py)")
-    p.add_argument("--timeout", type=float, default=60.0, help="per exercise, seconds")
+    p.add_argument("--timeout", type=float, default=60.0, help="time budget per exercise, CPU seconds")
     p.add_argument("--no-validate", action="store_true",
                    help="skip grading the solution and the stub")
     p.set_defaults(run=run)

@@ -344,8 +344,12 @@ def serve(rfd: int, wfd: int) -> None:
             src = msg["source"]
             linecache.cache[filename] = (len(src), None, src.splitlines(True), filename)
             try:
-                exec(compile(src, filename, "exec"), ns)
+                with core.cpu_limit(msg.get("cpu_limit")):
+                    exec(compile(src, filename, "exec"), ns)
                 reply({"op": "done", "ok": True})
+            except core.CaseTimeout:
+                reply({"op": "done", "ok": False, "timeout": True,
+                       "message": f"did not finish within {msg['cpu_limit']:g} CPU seconds"})
             except BaseException as e:  # noqa: BLE001
                 reply({"op": "done", "ok": False, "message": core.describe_exception(e)})
         elif op == "run":
@@ -360,11 +364,12 @@ def serve(rfd: int, wfd: int) -> None:
                              kwargs=channel.decode(msg["case"]["kwargs"], arrays, torch),
                              grad_args=tuple(msg["case"]["grad_args"]))
             fired.clear()
-            result = core.run_case(fn, case)
+            result = core.run_case(fn, case, cpu_seconds=msg.get("cpu_limit"))
             called = msg["exercise"] in fired
             out_arrays = []
             header = {"op": "result", "error": result.error, "message": result.message,
-                      "seconds": result.seconds, "reference_called": called}
+                      "seconds": result.seconds, "cpu_seconds": result.cpu_seconds,
+                      "reference_called": called}
             try:
                 bad = [a.dtype for a in (result.outputs or []) + [g for g in (result.grads or [])
                                                                    if g is not None]
