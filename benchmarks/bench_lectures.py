@@ -1,6 +1,6 @@
 """CPU seconds, wall time and peak memory of every lecture, solved and unsolved, against its budget.
 
-    python benchmarks/bench_lectures.py [NAMES...] [--mode both|solved|unsolved] [--threads N]
+    python benchmarks/bench_lectures.py [NAMES...] [--mode both|solved|unsolved] [--threads N] [--out DIR]
 
 Runs each lecture headless in a fresh kernel with one torch thread, as on
 mybinder.org's single CPU, unsolved (the student version) and solved (every
@@ -52,6 +52,8 @@ def main(argv=None) -> int:
                         help="which versions to run (default: both)")
     parser.add_argument("--unsolved", action="store_true", help="the same as --mode unsolved")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (Binder: 1 CPU)")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="keep the executed notebooks in this folder (default: a temporary one)")
     args = parser.parse_args(argv)
     try:
         paths = resolve(args.names)
@@ -62,10 +64,11 @@ def main(argv=None) -> int:
     modes = {"both": (False, True), "solved": (True,), "unsolved": (False,)}[mode]
     threads = str(args.threads)
     results = []
-    with tempfile.TemporaryDirectory() as out:
+    with tempfile.TemporaryDirectory() as tmp:
+        out = args.out or Path(tmp)
         for path in paths:
             for solved in modes:
-                results += run_lectures([path], solved=solved, out=Path(out), progress=False,
+                results += run_lectures([path], solved=solved, out=out, progress=False,
                                         env={"OMP_NUM_THREADS": threads, "MKL_NUM_THREADS": threads})
                 print(f"  {results[-1].describe().splitlines()[0]}", file=sys.stderr, flush=True)
     print(f"headless lecture runs ({mode}, {threads} torch thread(s)); judged by CPU seconds "
