@@ -54,8 +54,9 @@ def test_reptile_at_20_is_close_to_random_at_100(static):
     assert cd(static, "reptile", 20) < 1.2 * cd(static, "random", 100)
 
 
-@pytest.mark.xfail(reason="a coin toss at this scale: CD-L1 after 20 steps Reptile 20.8 vs pretrained 18.3 mm, "
-                          "back 18.6 vs 16.6 mm (level after 100 steps, 14.4 vs 14.8 mm); with a general 4x4 "
+@pytest.mark.xfail(reason="a coin toss at this scale: CD-L1 after 20 steps Reptile 23.7 vs pretrained 19.6 mm, "
+                          "back 17.9 vs 14.7 mm (level after 100 steps, 15.0 vs 14.4 mm); another machine's run of "
+                          "the same code gave 20.8 vs 18.3 mm; with a general 4x4 "
                           "inverse of the bone transforms (a 7th-digit change of the subjects' points) Reptile "
                           "was narrowly ahead, 22.3 vs 23.8 mm and back 18.2 vs 18.8 mm", strict=False)
 def test_reptile_at_20_beats_pretraining_at_20(static):
@@ -74,9 +75,10 @@ def test_each_model_keeps_the_rate_that_is_best_on_a_validation_pose_that_is_not
     assert not any(torch.allclose(val[0], t) for t in test)
 
 
-@pytest.mark.xfail(reason="flips with 7th-digit changes: with a rate per model (chosen on a validation pose) "
-                          "posed CD 12.65 mm (hypernetwork) vs 14.40 mm (concatenation), NC 0.939 vs 0.935, both "
-                          "at lr 3e-4 (concatenation's 1e-3 gave 14.68 vs 14.58 mm on the validation pose); with "
+@pytest.mark.xfail(reason="flips with 7th-digit changes: with a rate per model (chosen on a validation pose; "
+                          "all chose 1e-3) the hypernetwork breaks down on the test poses, posed CD 42.26 mm vs "
+                          "concatenation's 12.65 mm, NC 0.730 vs 0.936; another machine's run of the same code "
+                          "chose 3e-4 and gave 12.65 vs 14.40 mm, NC 0.939 vs 0.935; with "
                           "a general 4x4 inverse of the bone transforms concatenation chose 1e-3 (11.02 mm) and "
                           "won on the test poses, 11.04 vs 12.79 mm, NC 0.942 vs 0.940", strict=False)
 def test_hypernetwork_gets_unseen_poses_better_than_concatenation(pose):
@@ -85,8 +87,9 @@ def test_hypernetwork_gets_unseen_poses_better_than_concatenation(pose):
     assert m["hyper"]["nc"] > m["concat"]["nc"]
 
 
-@pytest.mark.xfail(reason="does not hold at this scale: fold-band completeness 9.77 mm (hyper) vs 8.30 mm "
-                          "(concat), band NC 0.946 vs 0.949, each at its chosen rate (9.98 vs 8.72 mm with a "
+@pytest.mark.xfail(reason="does not hold at this scale: fold-band completeness 24.78 mm (hyper) vs 9.00 mm "
+                          "(concat), band NC 0.746 vs 0.947, each at its chosen rate (another machine's run: "
+                          "9.77 vs 8.30 mm; 9.98 vs 8.72 mm with a "
                           "general 4x4 inverse of the bone transforms); the folds (<= 8 mm) are "
                           "smaller than the shape error after 100 steps", strict=False)
 def test_hypernetwork_gets_the_fold_bands_better_than_concatenation(pose):
