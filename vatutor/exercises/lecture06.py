@@ -95,6 +95,7 @@ def _joints_cases():
     return [
         Case("chain of 3", _chain(), note="parents (-1, 0, 1): 3 + 2 samples"),
         Case("branching tree", _tree(6, 20), note="6 joints, random parents (parents[k] < k)"),
+        Case("one joint", (torch.zeros(1, 3), torch.tensor([-1])), note="no bones: one sample, (1, 3) and (1, 1)"),
     ]
 
 
@@ -103,7 +104,8 @@ def _joints_hidden():
     space = canonical_space()
     return [
         Case("course skeleton", (space.joints.double(), space.parents)),
-        Case("one joint", (torch.zeros(1, 3), torch.tensor([-1])), note="no bones: one sample"),
+        Case("one joint, float64", (torch.tensor([[0.1, 0.9, -0.2]], dtype=torch.float64), torch.tensor([-1])),
+             note="no bones: one sample"),
     ]
 
 

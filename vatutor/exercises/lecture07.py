@@ -24,6 +24,10 @@ def _gauss_cases():
         Case("12 codes of size 4", (_codes(12, 4, 1), torch.randn(5, 4, generator=_g(2))),
              note="(S=12, D=4) trained codes, (M=5, D=4) draws"),
         Case("eps = 0 gives the mean", (_codes(6, 3, 3), torch.zeros(2, 3)), note="(S=6, D=3), (M=2, D=3)"),
+        Case("fewer codes than dimensions", (_codes(3, 5, 10), torch.randn(4, 5, generator=_g(11))),
+             note="(S=3, D=5): Sigma has rank 2, only the ridge keeps it positive definite"),
+        Case("ridge 0.1", (_codes(8, 3, 12), torch.randn(3, 3, generator=_g(13))), kwargs={"ridge": 0.1},
+             note="the ridge argument: Sigma + 0.1 I"),
     ]
 
 
@@ -86,6 +90,10 @@ def _gan_cases():
              note="(8,) real and (8,) fake logits, with gradients"),
         Case("confident discriminator", (torch.tensor([6.0, 8.0]), torch.tensor([-7.0, -9.0])), grad_args=(1,),
              note="the generator's loss must still give a gradient (non-saturating)"),
+        Case("logits of +-200 (no overflow)", (torch.tensor([200.0, -200.0, 3.0]), torch.tensor([-200.0, 200.0, -3.0])),
+             grad_args=(0, 1), note="softplus, not log(sigmoid): finite values and gradients"),
+        Case("different counts and shapes", (_logits((2, 3), 28), _logits((5,), 29)), grad_args=(0, 1),
+             note="(2, 3) real and (5,) fake logits: each mean over its own samples"),
     ]
 
 
@@ -146,6 +154,8 @@ def _generate_cases():
              note="codes (S=8, D=4), eps (M=3, 4), points (N=6, 3), vertices/offsets (V=20, 3), "
                   "H=16 hidden, F=2 features -> (3, 6)"),
         Case("one person", _generate_args(5, 2, 1, 30, 40, 8, 0, 51), note="M=1, D=2, no features (F=0)"),
+        Case("k = 3", _generate_args(6, 3, 2, 10, 20, 8, 1, 55), kwargs={"k": 3},
+             note="the k argument goes to shape_warp"),
     ]
 
 
@@ -167,13 +177,13 @@ def _in_unit_interval(case, outputs):
 
 EXERCISES = [
     Exercise("07.gaussian_codes", 2, "gaussian_codes", gaussian_codes, _gauss_cases, _gauss_hidden,
-             atol=1e-4, rtol=1e-4,
+             atol=1e-5, rtol=1e-4,
              description="Fit N(mu, Sigma + ridge I) to trained codes and draw z = mu + L eps."),
     Exercise("07.shape_warp", 3, "shape_warp", shape_warp, _warp_cases, _warp_hidden, atol=1e-5, rtol=1e-4,
              description="gDNA's shape warp in miniature: subtract the inverse-distance blend of the k nearest "
                          "vertices' shape offsets."),
     Exercise("07.gan_losses", 2, "gan_losses", gan_losses, _gan_cases, _gan_hidden, atol=1e-5, rtol=1e-4,
-             properties=(_g_not_saturated,),
+             properties=(_g_not_saturated,), outputs=("L_D", "L_G"),
              description="The non-saturating GAN losses of the discriminator and the generator."),
     Exercise("07.marker_distances", 1, "marker_distances", marker_distances, _marker_cases, _marker_hidden,
              atol=1e-4, rtol=1e-5, description="SMPLicit's body-relative input: distances to the markers."),

@@ -183,11 +183,13 @@ def _decode_cases():
     zero = list(_decode_args([1], 50, 62))
     zero[4] = torch.zeros_like(zero[4])
     return [
-        Case("POP frames, one pose", _decode_args([2], 200, 60),
-             note="the course body walking: 200 texels, residuals of about 2 cm, lbs_weights and transforms given"),
+        Case("POP frames, two poses", _decode_args([2, 4], 200, 60),
+             note="the course body in two poses (B=2): 200 texels, residuals of about 2 cm, lbs_weights and "
+                  "transforms given"),
         Case("SCALE frames, two poses", _decode_args([0, 3], 150, 61, lbs=False), grad_args=(4,),
              note="transforms not given: the triangle frames; with the gradient w.r.t. residuals"),
         Case("zero residuals", tuple(zero), note="r = 0: the points are the body points p_i"),
+        Case("one sample", _decode_args([3], 1, 68), note="N = 1 (POP frames): shapes (1, 1, 3), nothing squeezed"),
     ]
 
 
@@ -211,7 +213,7 @@ EXERCISES = [
              description="Values at surface points from per-vertex values: the posmap texel lookup."),
     Exercise(name="08.scale_frames", points=2, function="scale_frames", reference=scale_frames,
              cases=_frames_cases, hidden_cases=_frames_hidden,
-             atol=1e-4, rtol=1e-3, properties=(_are_rotations,),
+             atol=1e-5, rtol=1e-4, properties=(_are_rotations,),
              description="SCALE's local frame [t, n x t, n] of the triangle under each point."),
     Exercise(name="08.local_to_world", points=2, function="local_to_world", reference=local_to_world,
              cases=_l2w_cases, hidden_cases=_l2w_hidden,

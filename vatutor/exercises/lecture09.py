@@ -25,6 +25,10 @@ def _layer_cases():
              note="x (N=6, 3) in [-1, 1]; u (8, 3); bound 1/3"),
         Case("hidden layer", (*_layer_args(10, 16, 16, 1), False), grad_args=(0, 2),
              note="x (N=10, 16), u (16, 16): bound sqrt(6/16)/30, with gradients"),
+        Case("hidden layer, omega_0 = 10", (*_layer_args(8, 12, 6, 5), False), kwargs={"omega0": 10.0},
+             note="omega0 is in the bound sqrt(6/n)/omega0 as well as in the sine"),
+        Case("batched points", (*_layer_args(4, 3, 5, 6, lead=(3,)), True),
+             note="x (3, N=4, 3): any leading dimensions -> (3, 4, 5)"),
     ]
 
 
@@ -32,12 +36,19 @@ def _layer_hidden():
     return [
         Case("float64, batched points", (*_layer_args(7, 32, 12, 2, torch.float64, (2,)), False),
              grad_args=(0,)),
-        Case("other omega_0", (*_layer_args(5, 4, 6, 3), True), kwargs={"omega0": 10.0}),
+        Case("other omega_0", (*_layer_args(5, 4, 6, 3), False), kwargs={"omega0": 15.0}),
         Case("wide hidden layer", (*_layer_args(20, 64, 64, 4), False), kwargs={"omega0": 30.0}),
     ]
 
 
 # ---------------------------------------------------------------- 09.eikonal_loss
+
+def _with_zeros(g, n):
+    """g (S, N, 3) with its first n gradients of shape 0 set to exactly zero."""
+    g = g.clone()
+    g[0, :n] = 0
+    return g
+
 
 def _eik_cases():
     g = _g(10)
@@ -46,13 +57,17 @@ def _eik_cases():
         Case("unit gradients", (unit,), note="(S=2, N=25, 3), |g| = 1 everywhere: the loss of each shape is 0"),
         Case("random gradients", (torch.randn(3, 40, 3, generator=g),), grad_args=(0,),
              note="(S=3, N=40, 3), with the gradient of the losses"),
+        Case("zero gradients", (_with_zeros(torch.randn(2, 10, 3, generator=g), 4),), grad_args=(0,),
+             note="g = 0 at 4 points of shape 0: the value there is |0 - 1| = 1, value and gradient finite"),
+        Case("one shape", (torch.randn(20, 3, generator=g),), note="(N=20, 3) -> a scalar"),
+        Case("two batch dimensions", (torch.randn(2, 2, 6, 3, generator=g),),
+             note="(2, 2, N=6, 3) -> (2, 2): the mean over N, the last but one axis"),
     ]
 
 
 def _eik_hidden():
     g = _g(11)
-    zero = torch.randn(2, 15, 3, generator=g)
-    zero[0, :5] = 0
+    zero = _with_zeros(torch.randn(2, 15, 3, generator=g), 5)
     return [
         Case("two batch dimensions, float64", (torch.randn(2, 3, 25, 3, generator=g, dtype=torch.float64),),
              grad_args=(0,)),

@@ -19,6 +19,8 @@ def _soft_cases():
         Case("13 parts, a batch", (0.1 * torch.randn(2, 40, 13, generator=g),), grad_args=(0,),
              note="(B=2, N=40, K=13), k = 100, with gradient"),
         Case("softer", (0.1 * torch.randn(30, 5, generator=g), 10.0), grad_args=(0,), note="k = 10"),
+        Case("metres away, k = 1000", (torch.rand(6, 4, generator=g) * 8 - 4, 1000.0), grad_args=(0,),
+             note="values of +-4 m: exp(-k f) alone overflows; no inf or NaN in value or gradient"),
     ]
 
 
@@ -87,14 +89,15 @@ def _weights_cases():
     return [
         Case("a straight limb", straight,
              note="at the joint w = 1/2; 10 cm towards the neighbour w > 1/2, towards the own bone w < 1/2"),
-        Case("24 pairs, broadcast", _weights_args((2, 50), 24, 20), grad_args=(0, 4, 5),
-             note="points (2, 50, 24, 3) against per-pair (24, 3) joints and ends; with gradient"),
+        Case("24 pairs, broadcast", _weights_args((2, 50), 24, 20), grad_args=(0, 1, 2, 3, 4, 5),
+             note="points (2, 50, 24, 3) against per-pair (24, 3) joints and ends; with gradients in "
+                  "every argument"),
     ]
 
 
 def _weights_hidden():
     return [
-        Case("float64", _weights_args((30,), 6, 21, torch.float64), grad_args=(0, 2, 3, 4, 5)),
+        Case("float64", _weights_args((30,), 6, 21, torch.float64), grad_args=(0, 1, 2, 3, 4, 5)),
         Case("sharp", _weights_args((10,), 4, 22, alpha=200.0), note="alpha = 200"),
     ]
 
