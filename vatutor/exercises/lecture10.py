@@ -169,7 +169,7 @@ EXERCISES = [
              properties=(_below_min,),
              description="UNIF's fusion: f = -(1/k) log sum_p exp(-k f_p), computed stably."),
     Exercise("10.limit_losses", 2, "limit_losses", limit_losses, _limit_cases, _limit_hidden,
-             atol=1e-5, rtol=1e-4,
+             atol=1e-5, rtol=1e-4, outputs=("[L_lim, L_sec]",),
              description="L_lim = mean |d| and L_sec = mean ||grad d - n|| over frames and pairs."),
     Exercise("10.seam_weights", 2, "seam_weights", seam_weights, _weights_cases, _weights_hidden,
              atol=1e-5, rtol=1e-4,
