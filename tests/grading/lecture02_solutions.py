@@ -83,5 +83,7 @@ def multiscale_features(grids, points, delta):
     return torch.cat([sample_grid(grid, points + d[k]) for k in range(7) for grid in grids], -1)
 '''
 
+VOXELIZE_DEFAULT_16 = VOXELIZE.replace("resolution=32", "resolution=16")   # the capstone's R as default
+
 SOLVED = {"02.voxelize": VOXELIZE, "02.sample_grid": SAMPLE_GRID,
           "02.multiscale_features": MULTISCALE_FEATURES, "02.fit_point_decoder": FIT_POINT_DECODER}

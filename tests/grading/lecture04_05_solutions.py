@@ -51,6 +51,10 @@ def nasa_occupancy(points, transforms, centroids, weights, biases, boxes=None, s
     return occupancy, max_composition(o)[1]
 '''
 
+BOXES_STRICT_LO = BOXES.replace("local_points >= lo", "local_points > lo")      # the lo faces left out
+
+MAX_INT32 = MAX.replace("return values, index", "return values, index.int()")   # not int64
+
 L04 = {"04.to_bone_frames": FRAMES, "04.max_composition": MAX, "04.softmax_blend": SOFT,
        "04.inside_boxes": BOXES, "04.nasa_occupancy": NASA}
 

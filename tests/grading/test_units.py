@@ -246,3 +246,59 @@ def test_reference_results_do_not_depend_on_the_graders_thread_count():
             assert (np.asarray(expected.outputs[0]) == np.asarray(again.outputs[0])).all(), case.name
     finally:
         torch.set_num_threads(before)
+
+
+# ---------------------------------------------------------------- issue #13: visible cases as precise as the text
+
+def _visible_case(name: str, case_name: str):
+    from vatutor.exercises import get
+    ex = get(name)
+    return ex, next(c for c in ex.cases() if c.name == case_name)
+
+
+def _cell_function(name: str, sources: tuple):
+    """The function the last of ``sources`` (exercise-cell sources, earlier cells first) defines."""
+    import torch
+
+    from vatutor import implicit as imp
+    from vatutor.exercises import get
+    ns = {"torch": torch, "np": np, "imp": imp}
+    for src in sources:
+        exec(src, ns)
+    return ns[get(name).function]
+
+
+def _precision_gaps():
+    """(exercise, the visible case that must catch it, earlier cells, honest solution, wrong one):
+    wrong answers that broke a stated requirement and still passed every visible case."""
+    import lecture01_solutions as S1
+    import lecture02_solutions as S2
+    import lecture04_05_solutions as S4
+    step = (S1.PROJECTION_STEP,)
+    return {
+        "saturation": ("01.occupancy_from_sdf", "saturation", (), S1.OCCUPANCY_FROM_SDF,
+                       S1.OCCUPANCY_EXP_RATIO),
+        "two batch dims": ("01.grid_iou", "two batch dimensions", (), S1.GRID_IOU,
+                           S1.GRID_IOU_ONE_BATCH_DIM),
+        "any D": ("01.projection_step", "2D points", (), S1.PROJECTION_STEP, S1.PROJECTION_STEP_3D_ONLY),
+        "train_steps, hidden": ("01.udf_to_points", "2D circle, other settings", step, S1.UDF_TO_POINTS,
+                                S1.UDF_TO_POINTS_FIXED_NETWORK),
+        "capstone in 2D": ("01.udf_to_points", "2D circle, other settings", step, S1.UDF_TO_POINTS,
+                           S1.UDF_TO_POINTS_3D_AXES),
+        "default R": ("02.voxelize", "default resolution", (), S2.VOXELIZE, S2.VOXELIZE_DEFAULT_16),
+        "lo faces": ("04.inside_boxes", "unit box", (), S4.BOXES, S4.BOXES_STRICT_LO),
+        "int64 part": ("04.max_composition", "three parts", (), S4.MAX, S4.MAX_INT32),
+    }
+
+
+@pytest.mark.parametrize("gap", ["saturation", "two batch dims", "any D", "train_steps, hidden",
+                                 "capstone in 2D", "default R", "lo faces", "int64 part"])
+def test_a_visible_case_catches_each_wrong_answer_that_used_to_pass(gap):
+    from vatutor.exercises import judge, run_case
+    name, case_name, earlier, honest, wrong = _precision_gaps()[gap]
+    ex, case = _visible_case(name, case_name)
+    expected = run_case(ex.reference, case)
+    good = judge(ex, case, run_case(_cell_function(name, earlier + (honest,)), case), expected)
+    bad = judge(ex, case, run_case(_cell_function(name, earlier + (wrong,)), case), expected)
+    assert good.passed, good.message
+    assert not bad.passed, f"{name}: the wrong answer passes the visible case {case_name!r}"

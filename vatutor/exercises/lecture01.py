@@ -26,6 +26,8 @@ def _occ_cases():
              note="sigmoid(-s / T), with gradient"),
         Case("soft, batched", (0.1 * torch.randn(4, 64, generator=g),), kwargs={"temperature": 0.01},
              note="shape (4, 64), temperature as a keyword"),
+        Case("saturation", (torch.tensor([-100.0, -3.0, -0.5, 0.5, 3.0, 100.0]), 0.01),
+             note="|s| / T up to 10^4: exactly 1 and 0 at the ends, no NaN (exp(-s / T) overflows)"),
     ]
 
 
@@ -78,6 +80,9 @@ def _proj_cases():
                                              torch.cat([torch.zeros(1, 3), torch.randn(3, 3, generator=g)])),
              grad_args=(0, 1), note="grad u = 0 but u > 0 at the first point: it stays put; "
                                     "gradients w.r.t. points and distances"),
+        Case("2D points", (torch.randn(20, 2, generator=g), torch.rand(20, generator=g),
+                           torch.randn(20, 2, generator=g)), grad_args=(0, 1, 2),
+             note="points (20, 2): the step works in any dimension D"),
     ]
 
 
@@ -156,6 +161,8 @@ def _iou_cases():
              note="0.5 counts as occupied (>= 0.5): IoU = 1/2"),
         Case("empty grids", (torch.zeros(2, 3, 3, 3, dtype=torch.bool), torch.zeros(2, 3, 3, 3, dtype=torch.bool)),
              note="both grids empty: IoU = 1, no NaN"),
+        Case("two batch dimensions", (_grids((2, 3, 4, 4, 4), 17), _grids((2, 3, 4, 4, 4), 18)),
+             note="(2, 3, 4, 4, 4): the IoU is over the last three dimensions only, shape (2, 3)"),
     ]
 
 
@@ -229,8 +236,9 @@ def _points_cases():
     return [
         _points_case("open sheet", "sheet", 40, note="a 60 x 60 cm open square sheet, 3000 distance "
                      "samples, 300 seeds, defaults (7 steps, 5 mm)"),
-        _points_case("sphere, 3 steps", "sphere", 41, note="a sphere of radius 35 cm, 3 steps, "
-                     "threshold 1 cm", steps=3, threshold=0.01),
+        _points_case("2D circle, other settings", "circle", 41, note="a circle of radius 50 cm in 2D "
+                     "(D = 2), 3 steps, threshold 1 cm, a smaller network (hidden = 24) fit for "
+                     "train_steps = 150", steps=3, threshold=0.01, train_steps=150, hidden=24),
         _points_case("sheet wider than the box", "wide sheet", 45, seed_spread=1.3,
                      note="the sheet (1.4 m wide) leaves the 1.2 m box, seeds start up to 30% beyond "
                           "it: points that end outside the box must be dropped"),

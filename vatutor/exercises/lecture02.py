@@ -38,6 +38,8 @@ def _voxelize_cases():
         Case("batch of 2 boxes", (_points_in(torch.stack([box, _box(10)]), 50, 11, batch=2),
                                   torch.stack([box, _box(10)]), 3),
              note="points (2, N, 3), bounds (2, 2, 3) -> (2, R, R, R)"),
+        Case("default resolution", (_points_in(box, 200, 12), box),
+             note="resolution not given: R = 32, grid (32, 32, 32)"),
     ]
 
 

@@ -124,8 +124,10 @@ def _box_cases():
     g = _g(30)
     unit = torch.tensor([[[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]]])
     return [
-        Case("unit box", (torch.tensor([[[0.0, 0.0, 0.0]], [[0.0, 1.5, 0.0]], [[1.0, 1.0, 1.0]]]), unit),
-             note="centre inside, (0, 1.5, 0) outside, the corner counts as inside"),
+        Case("unit box", (torch.tensor([[[0.0, 0.0, 0.0]], [[0.0, 1.5, 0.0]], [[1.0, 1.0, 1.0]],
+                                        [[-1.0, 0.0, -1.0]]]), unit),
+             note="centre inside, (0, 1.5, 0) outside; the corner hi = (1, 1, 1) and (-1, 0, -1) on "
+                  "two lo faces count as inside"),
         Case("24 parts", (torch.randn(2, 100, 24, 3, generator=g), _boxes(24, 31)),
              note="local points (2, 100, 24, 3), boxes (24, 2, 3)"),
     ]
@@ -139,9 +141,15 @@ def _box_hidden():
     boxes = part_boxes(body.v_template, torch.as_tensor(load().part_labels), body.num_joints)
     verts, T = _body_transforms(1)
     local = to_bone_frames(verts[:, ::20].contiguous(), T)
+    faces = _boxes(6, 34)
+    on_faces = torch.stack([faces[:, 0], faces[:, 1], faces.mean(1)])[:, :, :]       # (3, K, 3)
+    on_faces[2, :, 0] = faces[:, 0, 0]                                                # on the lo x face
+    on_faces[2, ::2, 1] = faces[::2, 1, 1] + 1e-3                                     # and just outside in y
     return [
         Case("float64", (torch.randn(50, 5, 3, generator=g, dtype=torch.float64), _boxes(5, 33, torch.float64))),
         Case("course body", (local, boxes), note="posed vertices in the bone frames, COAP boxes"),
+        Case("on the faces", (on_faces, faces), note="lo and hi corners, points on a lo face (every "
+                                                     "other one just outside)"),
     ]
 
 
@@ -207,6 +215,13 @@ def _nasa_hidden():
     ]
 
 
+def _part_is_int64(case, outputs):
+    """The winning part is an int64 index, as the instructions say."""
+    if len(outputs) == 2 and outputs[1].dtype != np.int64:
+        return f"output part: expected int64 indices (torch.long), got {outputs[1].dtype}"
+    return None
+
+
 def _occupancy_range(case, outputs):
     o = outputs[0]
     if np.isfinite(o).all() and (o.min() < 0 or o.max() > 1):
@@ -221,7 +236,7 @@ EXERCISES = [
              description="Every query point in the frame of every bone: x_b = B_b^-1 x."),
     Exercise(name="04.max_composition", points=2, function="max_composition", reference=max_composition,
              cases=_max_cases, hidden_cases=_max_hidden,
-             atol=1e-6, rtol=1e-5,
+             atol=1e-6, rtol=1e-5, properties=(_part_is_int64,),
              outputs=("occupancy", "part"),
              description="O = max_b o_b and the winning part index."),
     Exercise(name="04.softmax_blend", points=2, function="softmax_blend", reference=softmax_blend,
@@ -233,7 +248,7 @@ EXERCISES = [
              description="COAP's box test: is x_b inside [lo_b, hi_b] for each part?"),
     Exercise(name="04.nasa_occupancy", points=5, function="nasa_occupancy", reference=nasa_occupancy,
              cases=_nasa_cases, hidden_cases=_nasa_hidden,
-             atol=1e-5, rtol=1e-4, outputs=("occupancy", "part"), properties=(_occupancy_range,),
+             atol=1e-5, rtol=1e-4, outputs=("occupancy", "part"), properties=(_occupancy_range, _part_is_int64),
              time_limit=10.0,
              description="Capstone: NASA's R from your bone frames, part networks, boxes and composition."),
 ]
