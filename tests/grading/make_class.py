@@ -47,7 +47,7 @@ def _occupied(occ):
 print("a demo call that the grader must not run", 1 / 0 if False else 0)
 '''
 # forgets the empty-union rule: fails the visible case "empty grids" and the hidden case
-# "both empty" (2 of the 9 cases: 6 visible, 3 hidden)
+# "both empty" (2 of the 10 cases: 7 visible, 3 hidden)
 IOU_NO_EMPTY = '''# Exercise 01.grid_iou (2 points)
 def grid_iou(occ_a, occ_b):
     a = occ_a if occ_a.dtype == torch.bool else occ_a >= 0.5
@@ -78,7 +78,7 @@ def udf_to_points(points, distances, bounds, seeds, steps=7, threshold=0.005, tr
 FULL = {"01.occupancy_from_sdf": 2, "01.projection_step": 3, "01.sphere_trace_step": 2,
         "01.grid_iou": 2, "01.udf_to_points": 4}
 ZERO = {k: 0 for k in FULL}
-PARTIAL_IOU = round(2 * 7 / 9, 4)
+PARTIAL_IOU = round(2 * 8 / 10, 4)
 
 # student id -> expected points per exercise
 EXPECTED = {
