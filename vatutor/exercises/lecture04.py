@@ -142,7 +142,7 @@ def _box_hidden():
     verts, T = _body_transforms(1)
     local = to_bone_frames(verts[:, ::20].contiguous(), T)
     faces = _boxes(6, 34)
-    on_faces = torch.stack([faces[:, 0], faces[:, 1], faces.mean(1)])[:, :, :]       # (3, K, 3)
+    on_faces = torch.stack([faces[:, 0], faces[:, 1], faces.mean(1)])               # (3, K, 3): lo, hi, centre
     on_faces[2, :, 0] = faces[:, 0, 0]                                                # on the lo x face
     on_faces[2, ::2, 1] = faces[::2, 1, 1] + 1e-3                                     # and just outside in y
     return [
