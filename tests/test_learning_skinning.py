@@ -223,23 +223,22 @@ def experiment():
 
 def test_learned_weights_agree_with_the_body_on_most_surface_points(experiment):
     print("\n" + E6.format_learning(experiment))
-    assert experiment["learned"]["argmax"] > 0.7        # seed 0: 0.781 (0.791 with a general 4x4 inverse)
+    assert experiment["learned"]["argmax"] > 0.7        # seed 0: 0.781
 
 
 @pytest.mark.parametrize("iou", ["iou_uniform", "iou_near"])
 def test_learned_weights_generalise_like_the_true_weights(experiment, iou):
     # the lecture's claim, "close": on unseen poses the learned model keeps at least 90% of the
     # IoU of the model trained the same way with the body's true weights (seed 0, 600 steps,
-    # jittered training poses: 0.922 / 0.941 and 0.750 / 0.789)
+    # jittered training poses: 0.929 / 0.952 and 0.748 / 0.794)
     learned, true = experiment["learned"][iou], experiment["true_weights"][iou]
     assert learned >= 0.9 * true, (learned, true)
 
 
-@pytest.mark.xfail(reason="issue 20's aim of a near-surface IoU within 5% of the true weights' sits on the "
-                          "line: 0.750 vs 0.789 (95.1%) on the jittered training poses at 600 steps, but 0.750 "
-                          "vs 0.793 (94.6%) when the bone transforms are inverted by a general 4x4 inverse "
-                          "instead of the rigid [R^T | -R^T t] (a 7th-digit change), and 0.750 vs 0.790 (94.9%) "
-                          "on the plain 'train' split: the aim is met or missed by rounding",
+@pytest.mark.xfail(reason="issue 20's aim of a near-surface IoU within 5% of the true weights' is missed "
+                          "narrowly: 0.748 vs 0.794 (94.2%) on the jittered training poses at 600 steps; it sat "
+                          "on the line before (0.750 vs 0.789, 95.1%, and 94.6% with a general 4x4 inverse of "
+                          "the bone transforms, a 7th-digit change): met or missed by rounding",
                    strict=False)
 def test_learned_weights_reach_the_issue_iou_aim(experiment):
     learned, true = experiment["learned"]["iou_near"], experiment["true_weights"]["iou_near"]
@@ -247,8 +246,9 @@ def test_learned_weights_reach_the_issue_iou_aim(experiment):
 
 
 @pytest.mark.xfail(reason="issue 20's aim of argmax agreement >= 0.8 is just missed: 0.781 at 600 steps on "
-                          "the jittered training poses (0.634 on the plain 'train' split, which never turns 12 of "
-                          "the 23 non-root bones; 0.791 with a general 4x4 inverse of the bone transforms). Most of the rest is leaf bones, which no joint sample marks beyond their "
+                          "the jittered training poses (0.674 on the plain 'train' split, which never turns 12 of "
+                          "the 23 non-root bones; before the rigid inverse of the bone transforms: 0.791)."
+                          " Most of the rest is leaf bones, which no joint sample marks beyond their "
                           "joint: the head (8.4% of the surface) agrees on 0, the left hand and left toes on 0; "
                           "with an earlier jitter that also turned the root, 30 deg instead of 15 made "
                           "training fail (0.521, near IoU 0.511) and a softer softmax (s = 8 for 20) gave 0.746",
@@ -259,7 +259,7 @@ def test_learned_weights_reach_the_issue_aim(experiment):
 
 def test_jittered_training_poses_tell_more_bones_apart(experiment):
     # the same run on the plain "train" split, which never turns the upper spine, neck, head,
-    # collars, wrists, hands or toes (seed 0: 0.634)
+    # collars, wrists, hands or toes (seed 0: 0.674)
     plain = E6.learning_experiment(seed=0, variants=("learned",), jitter_degrees=0.0, progress=False)["table"]
     print(f"argmax agreement: plain train split {plain['learned']['argmax']:.3f}, "
           f"jittered {experiment['learned']['argmax']:.3f}")

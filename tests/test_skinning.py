@@ -145,6 +145,26 @@ def test_two_stage_search_finds_the_roots_of_the_exact_field(setup):
     assert ((exact.canonical - fast.canonical).norm(dim=-1)[both] < 1e-4).float().mean() > 0.99
 
 
+def test_two_stage_search_refines_meeting_baked_roots_once(setup):
+    body, space, _ = setup
+    T = sk.relative_transforms(body(pose=split("test_ood", 1)).transforms, space.transforms)
+    w = sk.MLPWeights(24, hidden=32, layers=2, seed=0)
+    posed = sk.forward_lbs(space.vertices[None, ::40], w(space.vertices[::40])[None], T)
+    grid = ((32, 32, 8), space.bounds)
+    plain = sk.ForwardSkinning(w, search_grid=grid).correspondences(posed, T)
+    merged = sk.ForwardSkinning(w, search_grid=grid, merge_below=1e-4).correspondences(posed, T)
+    assert (plain.valid == merged.valid).float().mean() > 0.99
+    both = plain.valid & merged.valid
+    assert (plain.canonical - merged.canonical).norm(dim=-1)[both].max() < 1e-4
+    # copies hold their original's refined root exactly: more equal pairs than without merging
+
+    def equal_pairs(c):
+        same = (c.canonical[0, :, :, None] == c.canonical[0, :, None]).all(-1)
+        same &= c.valid[0, :, :, None] & c.valid[0, :, None]
+        return int(same.sum()) - int(c.valid.sum())
+    assert equal_pairs(merged) > equal_pairs(plain) + 10, (equal_pairs(merged), equal_pairs(plain))
+
+
 def test_baked_weights_are_the_nearest_vertex_weights(setup):
     body, space, weights = setup
     X, Y, Z, J = weights.grid.shape

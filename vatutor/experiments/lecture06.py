@@ -26,7 +26,7 @@ from ..skinning import (CanonicalSpace, ForwardSkinning, MLPWeights, VoxelWeight
                         train_forward_skinning)
 from .lecture05 import mean_posed_iou
 
-__all__ = ["training_poses", "joint_turns", "weights_agreement", "agreement_per_bone", "posed_iou", "LEARNING_VARIANTS", "learning_experiment", "format_learning",
+__all__ = ["training_poses", "joint_turns", "weights_agreement", "agreement_per_bone", "posed_iou", "LEARNING_VARIANTS", "LEARNING_SEARCH", "learning_experiment", "format_learning",
            "RootProblem", "root_problem", "root_residual", "implicit_gradient_check", "unrolling_study"]
 
 
@@ -118,13 +118,17 @@ LEARNING_VARIANTS = {
 }
 
 
+# the training search: baked roots of one posed point closer than 0.1 mm are refined once
+LEARNING_SEARCH = {"merge_below": 1e-4}
+
+
 def learning_experiment(seed: int = 0, n_train: int = 8, steps: int = 600, n_points: int = 2000,
                         variants=tuple(LEARNING_VARIANTS), eval_poses: int = 2, eval_points: int = 5000,
                         jitter_degrees: float = 15.0, progress: bool = True) -> dict:
     """The lecture's experiment, seeded: train each variant of ``LEARNING_VARIANTS`` on the same
     posed samples of ``n_train`` training poses (``training_poses(n_train, jitter_degrees)``) with
-    the same budget, then measure the weights (``weights_agreement``) and the posed IoU on unseen
-    "test_ood" poses (``posed_iou``).
+    the same budget and search (``LEARNING_SEARCH``), then measure the weights
+    (``weights_agreement``) and the posed IoU on unseen "test_ood" poses (``posed_iou``).
 
     Returns {"table": {variant: {"l1", "argmax", "iou_uniform", "iou_near"}},
     "models": {variant: ForwardSkinning}, "agreement": {variant: weights_agreement(...)},
@@ -136,7 +140,7 @@ def learning_experiment(seed: int = 0, n_train: int = 8, steps: int = 600, n_poi
     table, models, agreement = {}, {}, {}
     for name in variants:
         model = train_forward_skinning(poses, steps=steps, seed=seed, progress=progress, desc=name, data=data,
-                                       space=space, **LEARNING_VARIANTS[name])
+                                       space=space, **LEARNING_SEARCH, **LEARNING_VARIANTS[name])
         agreement[name] = weights_agreement(model.weights, space, seed=seed)
         iou = posed_iou(model, "test_ood", eval_poses, eval_points, seed, space)
         table[name] = {"l1": agreement[name]["l1"], "argmax": agreement[name]["argmax"], **iou}

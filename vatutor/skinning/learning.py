@@ -119,7 +119,11 @@ class ForwardTraining:
     joint_loss, bone_loss: lambda_j, lambda_b (0 disables a term: the ablation), active during the
     first ``prior_fraction`` of the steps; n_points: posed samples per pose; poses_per_step,
     batch: poses and points per step; weight_net: arguments of ``MLPWeights`` (default 3 x 64);
-    search_steps: Broyden's step limit while training.
+    search_steps: Broyden's step limit while training; search_grid: the resolution of the grid the
+    current weights are baked into for the first stage of the search (``ForwardSkinning``), None to
+    search the exact field only; merge_below: starts of one posed point whose baked roots (learned
+    weights) or baked-search iterates (true weights) come this close (m) are solved once
+    (``ForwardSkinning``; 0: never).
     """
     steps: int = 300
     learn_weights: bool = True
@@ -133,6 +137,7 @@ class ForwardTraining:
     weight_net: dict | None = None
     search_steps: int = 20
     search_grid: tuple | None = (32, 32, 8)
+    merge_below: float = 0.0
 
 
 def train_forward_skinning(poses: torch.Tensor, settings: ForwardTraining | None = None, *, seed: int = 0,
@@ -153,7 +158,9 @@ def train_forward_skinning(poses: torch.Tensor, settings: ForwardTraining | None
         poses: (P, J, 3) training poses.
         settings: a ``ForwardTraining``; keyword ``overrides`` replace its fields
             (``steps=100, learn_weights=False``, ...). learn_weights False keeps the
-            body's true weights; only f is learned then, from the same data.
+            body's true weights; only f is learned then, from the same data. The roots then
+            depend on no learned parameter, so they are searched once for all training
+            samples (and nothing is backpropagated through them).
             search_steps is Broyden's limit while training (Fast-SNARF trains with 10
             steps; the few starts still running after 20 cost time and rarely converge);
             the returned model searches with SNARF's 50.
@@ -177,17 +184,32 @@ def train_forward_skinning(poses: torch.Tensor, settings: ForwardTraining | None
     search_grid = (cfg.search_grid, space.bounds) if learn_weights and cfg.search_grid is not None else None
     model = ForwardSkinning(weights, CanonicalOccupancy(space.bounds, seed=seed),
                             bake=not learn_weights, max_steps=cfg.search_steps, joint_names=default_body().joint_names,
-                            search_grid=search_grid)
+                            search_grid=search_grid, merge_below=cfg.merge_below)
     joint_pts, joint_w = joint_targets(space.joints, space.parents)
     g = torch.Generator().manual_seed(seed)
     P, n = occ.shape
     prior_steps = int(cfg.prior_fraction * steps)
 
+    fixed = None
+    if not learn_weights:       # the roots depend on the weights only, so with the body's: search once
+        with torch.no_grad():
+            c = model.correspondences(pts, T)
+            fixed = c.canonical, distinct_roots(c.canonical, c.valid)      # (P, n, I, 3), (P, n, I)
+
     def loss(step):
         b = torch.randint(0, P, (poses_per_step,), generator=g)
         i = torch.randint(0, n, (poses_per_step, batch), generator=g)
         x = torch.gather(pts[b], 1, i[..., None].expand(-1, -1, 3))
-        o = differentiable_occupancy(model, x, T[b]).clamp(1e-6, 1 - 1e-6)
+        if fixed is None:
+            o = differentiable_occupancy(model, x, T[b])
+        else:                   # no gradient through fixed roots: dx*/dsigma = 0 for every learned sigma
+            roots, keep = fixed[0][b], fixed[1][b]
+            I = keep.shape[-1]
+            roots = torch.gather(roots, 1, i[..., None, None].expand(-1, -1, I, 3))
+            keep = torch.gather(keep, 1, i[..., None].expand(-1, -1, I))
+            f = torch.zeros(keep.shape, dtype=x.dtype).masked_scatter(keep, model.occupancy(roots[keep]))
+            o = soft_max_occupancy(f, keep)
+        o = o.clamp(1e-6, 1 - 1e-6)
         total = nn.functional.binary_cross_entropy(o, torch.gather(occ[b], 1, i))
         if step < prior_steps:
             if learn_weights and joint_loss > 0:
@@ -201,7 +223,7 @@ def train_forward_skinning(poses: torch.Tensor, settings: ForwardTraining | None
     params = list(model.occupancy.parameters()) + (list(weights.parameters()) if learn_weights else [])
     with flush_denormals():
         fit(model, loss, steps, cfg.lr, seed, desc=desc, progress=progress, params=params, lr_decay=0.1)
-    model.max_steps, model.search_grid = 50, None
+    model.max_steps, model.search_grid, model.merge_below = 50, None, 0.0
     return model.eval().requires_grad_(False)
 
 

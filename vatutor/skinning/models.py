@@ -58,6 +58,10 @@ class ForwardSkinning(nn.Module):
             (fast), then refines each converged one with the exact field (at most
             ``refine_steps`` Broyden steps); valid = converged in the exact field. None
             (default): Broyden on the exact field from the starts.
+        merge_below: in a baked search (``bake`` or ``search_grid``), starts of one posed point
+            whose iterates come within this distance (m) are solved once
+            (``rootfind.broyden_columns``); with ``search_grid`` each distinct baked root is
+            also refined once. 0 (default): never.
     """
 
     def __init__(self, weights: nn.Module, occupancy: nn.Module | None = None, bones=None,
@@ -135,7 +139,7 @@ class ForwardSkinning(nn.Module):
             if self.bake:
                 r = self._baked_search(xs, target, pose_index, transforms, group=solved // I)
             elif self.search_grid is not None:
-                r = self._two_stage_search(xs, target, pose_index, transforms)
+                r = self._two_stage_search(xs, target, pose_index, transforms, group=solved // I)
             else:
                 d0, A0 = self.deform(xs, pose_index, transforms)
 
@@ -152,13 +156,26 @@ class ForwardSkinning(nn.Module):
 
         return Correspondences(spread(r.x), spread(r.converged), spread(r.residual), spread(r.steps))
 
-    def _two_stage_search(self, x0, target, pose_index, transforms) -> RootResult:
-        """Roots of the baked current weights, then refined in the exact field (``search_grid``)."""
+    def _two_stage_search(self, x0, target, pose_index, transforms, group=None) -> RootResult:
+        """Roots of the baked current weights, then refined in the exact field (``search_grid``).
+
+        With ``merge_below`` > 0 and ``group`` (M,) (the posed point of each start, consecutive),
+        baked roots of one point closer than ``merge_below`` are refined once: the first of them
+        in start order is, its copies take its result."""
         (X, Y, Z), bounds = self.search_grid
         grid = self.weights(grid_points(bounds.to(x0.dtype), (X, Y, Z))).reshape(X, Y, Z, -1)
         coarse = self._baked_search(x0, target, pose_index, transforms, VoxelWeights(grid, bounds))
         ok = torch.nonzero(coarse.converged)[:, 0]
-        xs, index, tg = coarse.x[ok], pose_index[ok], target[ok]
+        source = torch.arange(len(ok))                  # converged problem -> its row among the refined
+        merge = group is not None and self.merge_below > 0 and len(ok) > 0
+        if merge:
+            original = self._first_close_root(coarse.x[ok], group[ok])      # (K,) positions in ok
+            refined_pos = torch.nonzero(original == torch.arange(len(ok)))[:, 0]
+            source = torch.cumsum(original == torch.arange(len(ok)), 0).sub_(1)[original]
+            refined = ok[refined_pos]
+        else:
+            refined = ok
+        xs, index, tg = coarse.x[refined], pose_index[refined], target[refined]
         d0, A0 = self.deform(xs, index, transforms)
 
         def residual(x, i):
@@ -166,6 +183,7 @@ class ForwardSkinning(nn.Module):
 
         fine = broyden(residual, xs, torch.linalg.inv_ex(A0).inverse, self.refine_steps, self.converged_below,
                        self.diverged_above, g0=d0 - tg)
+        fine = RootResult(*(t.index_select(0, source) for t in fine)) if merge else fine
         x, res = coarse.x.clone(), coarse.residual.clone()
         x[ok], res[ok] = fine.x, fine.residual
         converged = torch.zeros_like(coarse.converged)
@@ -175,6 +193,26 @@ class ForwardSkinning(nn.Module):
         diverged = coarse.diverged.clone()
         diverged[ok] = fine.diverged
         return RootResult(x, res, converged, diverged, steps)
+
+    def _first_close_root(self, x, group):
+        """For roots x (K, 3) with labels group (K,) (sorted): the position of the first root of
+        the same group within ``merge_below`` of each (itself if none is earlier; a copy of a copy
+        gets the first's).  -> (K,) int64."""
+        K = x.shape[0]
+        start = torch.searchsorted(group, group)                              # first row of each group
+        pos = torch.arange(K) - start
+        width = int(pos.max()) + 1
+        slots = torch.full((K, width), -1, dtype=torch.long)                  # row (group start) -> members
+        slots[start, pos] = torch.arange(K)
+        members = slots[start]                                                # (K, width): own group's rows
+        d = (x[members.clamp_min(0)] - x[:, None]).norm(dim=-1)              # (K, width)
+        close = (d < self.merge_below) & (members >= 0) & (pos[:, None] >= torch.arange(width))
+        first = members.gather(1, close.int().argmax(1, keepdim=True))[:, 0]
+        while True:
+            up = first[first]
+            if torch.equal(up, first):
+                return first
+            first = up
 
     def _baked_search(self, x0, target, pose_index, transforms, weights=None, group=None) -> RootResult:
         """Broyden on the baked blend, problems as columns: x0, target (M, 3); pose_index (M,).
