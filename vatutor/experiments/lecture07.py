@@ -163,7 +163,7 @@ def sampling_over_seeds(seeds=(0, 1, 2, 3, 4), steps: int = 500, n_samples: int 
                         progress: bool = True) -> dict:
     """Claim 3 of ``gdna_experiment`` repeated for each seed (data, outfits, training and samples all
     seeded by it; seed 0 gives the same numbers as ``gdna_experiment(seed=0)``): only the warp model
-    is trained, about 9 CPU seconds per seed.
+    is trained, about 7 CPU seconds per seed.
 
     Returns {"seeds": [...], "mmd_samples_cm": [...], "mean_code_cm": [...]} (Chamfer-L1 in cm,
     averaged over the two held-out outfits) and "difference_cm": [...] (mean code minus samples:
@@ -207,8 +207,9 @@ def smplicit_experiment(seed: int = 0, steps: int = 800, per_cut_steps: int = 80
 
     - one_cd_cm / one_f1 vs per_cut_cd_cm / per_cut_f1: the 4 "regular" garments reconstructed
       by the network trained on all garments vs one network per cut (trained on that cut's styles,
-      ``per_cut_steps`` steps each of 512 samples; seed 0, Chamfer-L1 with 1024 samples per step: 8.8 cm
-      after 200 steps, 2.4 after 400, 1.24 after 800, 1.16 after 1600; 1.29 after 800 of 512);
+      ``per_cut_steps`` steps each of 512 samples; seed 0, Chamfer-L1 with 1024 samples per step, measured
+      before the AVX2 pin: 8.8 cm after 200 steps, 2.4 after 400, 1.24 after 800, 1.16 after 1600; with
+      the pin 1.32 after 800 of 512);
     - sleeve: sleeve length (m) along z_cut = (1-t) E(sleeveless) + t E(long), style "regular";
     - style: body offset and sleeve length along z_style from "tight" to "loose", cut "elbow";
     - fit_cd_cm vs nearest_train_cd_cm and mean_code_cd_cm: held-out garments from silhouettes.
@@ -263,7 +264,7 @@ def _cut_comparison(model, data, combos, per_cut_steps: int, seed: int, progress
 def cut_networks_over_seeds(seeds=(0, 1, 2), steps: int = 800, per_cut_steps: int = 800, n: int = 4500,
                             progress: bool = True) -> dict:
     """The one-network vs per-cut comparison of ``smplicit_experiment`` for each seed (data,
-    training and surfaces seeded by it): about 50 CPU seconds per seed.
+    training and surfaces seeded by it): about 36 CPU seconds per seed.
     Returns {"seeds": [...], key: [one number per seed]} for the keys of ``_cut_comparison``."""
     keys = ("one_cd_cm", "one_f1", "per_cut_cd_cm", "per_cut_f1")
     out = {"seeds": list(seeds), **{k: [] for k in keys}}
@@ -288,7 +289,7 @@ def _cloth_model(seed: int, steps: int, n: int, progress: bool):
 def silhouette_fit_over_seeds(seeds=(0, 1, 2, 3, 4), steps: int = 800, n: int = 4500,
                               progress: bool = True, loss: str = "course") -> dict:
     """The silhouette-fit comparison of ``smplicit_experiment`` repeated for each seed (garment
-    samples, network training and fit all seeded by it): about 18 CPU seconds per seed.
+    samples, network training and fit all seeded by it): about 17 CPU seconds per seed.
     loss: the image loss of ``smplicit.fit_silhouettes`` ("course" or "smplicit").
 
     Returns {"seeds": [...], "fit_cd_cm": [...], "nearest_train_cd_cm": [...],
