@@ -25,7 +25,7 @@ def claims(experiment):
 @pytest.fixture(scope="module")
 def aps_seeds():
     torch.set_num_threads(1)
-    return L.aps_cracks_over_seeds(seeds=(0, 1, 2, 3, 4), progress=False)  # about 65 CPU s
+    return L.aps_cracks_over_seeds(seeds=(0, 1, 2, 3, 4), progress=False)  # about 70 CPU s
 
 
 def test_the_table_has_every_run_and_metric_on_both_splits(experiment):
@@ -48,11 +48,12 @@ def test_measured_quantities_are_rates(experiment):
 
 
 @pytest.mark.xfail(reason="does not hold over seeds: crack rate on test_ood, UNIF vs no APS, seeds 0-4: "
-                          "11.5/8.6, 8.7/11.8, 11.9/10.5, 7.5/12.8, 10.3/6.4 % (mean 10.0 vs 10.0 %; paired "
-                          "difference -0.02 +- 1.8 % standard error, lower in 2 of 5 seeds); before the rigid "
-                          "inverse of the bone transforms (a 7th-digit change) the same seeds gave 10.5 vs 10.9 % "
-                          "(-0.4 +- 1.1 %), and with the textbook dense lbs 11.0 vs 10.6 %: the seed-to-seed "
-                          "spread (6-13 %) swamps the effect of seaming",
+                          "11.8/8.6, 9.6/8.6, 8.9/8.5, 11.0/14.1, 12.0/10.3 % (mean 10.7 vs 10.0 %; paired "
+                          "difference +0.6 +- 1.1 % standard error, lower in 1 of 5 seeds); on another machine, "
+                          "before import vatutor pinned the numerics, the same code gave 10.0 vs 10.0 % "
+                          "(-0.02 +- 1.8 %), before the rigid inverse of the bone transforms (a 7th-digit change) "
+                          "10.5 vs 10.9 % (-0.4 +- 1.1 %), and with the textbook dense lbs 11.0 vs 10.6 %: the "
+                          "seed-to-seed spread (8-14 % here) swamps the effect of seaming",
                    strict=False)
 def test_aps_lowers_cracks_on_extrapolation_over_seeds(aps_seeds):
     """APS lowers the crack rate by more than two standard errors of the paired per-seed differences
@@ -60,7 +61,7 @@ def test_aps_lowers_cracks_on_extrapolation_over_seeds(aps_seeds):
     assert aps_seeds["difference"] < -2 * aps_seeds["standard_error"], aps_seeds
 
 
-@pytest.mark.xfail(reason="measured at 200 steps: CD on test_ood UNIF 8.11 mm vs no APS 7.01 mm (seed 0); "
+@pytest.mark.xfail(reason="measured at 200 steps: CD on test_ood UNIF 8.09 mm vs no APS 7.10 mm (seed 0); "
                           "seaming does not lower the Chamfer distance at this scale", strict=False)
 def test_aps_lowers_chamfer_on_extrapolation(claims):
     c = claims["aps_cd"]
