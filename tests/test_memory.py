@@ -22,3 +22,20 @@ def test_no_shell_no_hook():
     class NoEvents:
         pass
     assert memory.trim_after_each_cell(NoEvents()) is False
+
+
+def test_reuse_freed_blocks_sets_glibc_thresholds_once(monkeypatch):
+    calls = []
+
+    class FakeLibc:
+        def mallopt(self, param, value):
+            calls.append((param, value))
+            return 1
+
+    monkeypatch.setattr(memory, "_REUSING", False)
+    monkeypatch.setattr(memory, "_libc", lambda: FakeLibc())
+    assert memory.reuse_freed_blocks() and memory.reuse_freed_blocks()
+    assert calls == [(-3, memory.MMAP_THRESHOLD), (-1, memory.TRIM_THRESHOLD)]   # once, not twice
+    monkeypatch.setattr(memory, "_REUSING", False)
+    monkeypatch.setattr(memory, "_libc", lambda: None)                           # no glibc
+    assert memory.reuse_freed_blocks() is False

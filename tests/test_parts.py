@@ -268,8 +268,8 @@ def test_claim_unstructured_drops_most_out_of_distribution(experiment):
 
 def test_claim_rigid_misses_more_inside_near_joints(experiment):
     """R's cracks: near the limb joints it labels more inside points outside than away from them
-    (measured: miss 0.310 vs 0.227 on test_in, 0.290 vs 0.240 on test_ood), while its error rate is
-    about the same in both bands (0.197 vs 0.186, 0.200 vs 0.195), as the lecture says; C misses less."""
+    (measured: miss 0.303 vs 0.229 on test_in, 0.291 vs 0.244 on test_ood), while its error rate is
+    about the same in both bands (0.195 vs 0.188, 0.200 vs 0.198), as the lecture says; C misses less."""
     for s in ("test_in", "test_ood"):
         row = experiment.bands[s]["R"]
         assert row["miss_joints"] > row["miss_away"] + 0.03, (s, row)

@@ -15,6 +15,7 @@ from torch import nn
 from .body import BodyModel, default_body, load
 from .checks import check_tensor
 from .geometry import bounding_box, labelled_points, nearest
+from .memory import reuse_freed_blocks
 from .nn import fit
 
 __all__ = ["OccupancyData", "occupancy_dataset", "train_occupancy", "EvaluationSet", "evaluation_set", "predict",
@@ -83,8 +84,11 @@ def train_occupancy(model: nn.Module, data: OccupancyData, steps: int = 300, pos
     l_p is evaluated (inside its box for ``BoxedParts``): not in NASA, but it
     trains a CPU-sized model in far fewer steps. Each step draws
     ``poses_per_step`` poses and ``points_per_pose`` points of each.
-    Returns the loss per step.
+    Returns the loss per step. The step's part activations, (K, b n, hidden) tensors of
+    10 MB, would otherwise be given back to the system and faulted in again at every step
+    (``memory.reuse_freed_blocks``).
     """
+    reuse_freed_blocks()
     labels = torch.as_tensor(load().part_labels)
     P, N = data.occupancy.shape
     V = data.vertices.shape[1]

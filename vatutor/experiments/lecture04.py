@@ -23,17 +23,18 @@ __all__ = ["iou_table", "field_iou_table", "composition_table", "joint_band_tabl
            "articulated_experiment"]
 
 
-_PREDICTIONS: dict = {}   # (id(model), id(points), kwargs) -> (model, points, prediction)
+_PREDICTIONS: dict = {}   # (id(model), id(points)) -> (model, points, prediction, parameter versions)
 
 
-def _cached_predict(model, points, transforms, **kwargs):
-    """predict(), remembered for the last few (model, point set) pairs so that the IoU and
-    joint-band tables of the same models do not evaluate the networks twice."""
-    key = (id(model), id(points), tuple(sorted(kwargs.items())))
+def _cached_predict(model, points, transforms, compute=None):
+    """predict(), remembered for the last few (model, point set) pairs so that the IoU,
+    composition and joint-band tables of the same models do not evaluate the networks twice.
+    ``compute``: a function giving the prediction (B, N), if not ``predict`` itself."""
+    key = (id(model), id(points))
     hit = _PREDICTIONS.get(key)
     if hit is not None and hit[0] is model and hit[1] is points and hit[3] == _version(model):
         return hit[2]
-    out = predict(model, points, transforms, **kwargs)
+    out = compute() if compute is not None else predict(model, points, transforms)
     if len(_PREDICTIONS) > 64:
         _PREDICTIONS.clear()
     _PREDICTIONS[key] = (model, points, out, _version(model))
@@ -41,13 +42,14 @@ def _cached_predict(model, points, transforms, **kwargs):
 
 
 def _version(model) -> tuple:
-    return tuple(p._version for p in model.parameters()) + (getattr(model, "sharpness", None),)
+    return (tuple(p._version for p in model.parameters()) + (getattr(model, "sharpness", None),)
+            + (getattr(model, "composition", None),))
 
 
-def _mean_iou(model, ev: EvaluationSet, **kwargs) -> dict:
+def _mean_iou(model, ev: EvaluationSet) -> dict:
     res = {}
     for name, pts, occ in (("iou_uniform", ev.uniform, ev.uniform_occ), ("iou_near", ev.near, ev.near_occ)):
-        res[name] = float(iou(_cached_predict(model, pts, ev.transforms, **kwargs) >= 0.5, occ).mean())
+        res[name] = float(iou(_cached_predict(model, pts, ev.transforms) >= 0.5, occ).mean())
     return res
 
 
@@ -61,16 +63,21 @@ def iou_table(models: dict, sets: dict) -> dict:
 
 
 def field_iou_table(fields: dict, sets: dict, chunk: int = 4096) -> dict:
-    """``iou_table`` for plain occupancy functions instead of models.
+    """``iou_table`` for plain occupancy functions as well as models.
 
     fields {name: f(points (B, M, 3), transforms (B, J, 4, 4)) -> (B, M)}, evaluated
-    by ``predict`` (``chunk`` points at a time over the batch, without autograd); sets {split: EvaluationSet}.
+    by ``predict`` (``chunk`` points at a time over the batch, without autograd); a model
+    (an ``nn.Module``) is scored as in ``iou_table``, whose predictions it shares, so that
+    a model in both tables is evaluated once. sets {split: EvaluationSet}.
     Returns {name: {split: {"iou_uniform": ..., "iou_near": ...}}}.
     """
     out = {}
     for name, f in fields.items():
         out[name] = {}
         for s, ev in sets.items():
+            if isinstance(f, torch.nn.Module):
+                out[name][s] = _mean_iou(f, ev)
+                continue
             row = {}
             for metric, pts, occ in (("iou_uniform", ev.uniform, ev.uniform_occ), ("iou_near", ev.near, ev.near_occ)):
                 pred = predict(f, pts, ev.transforms, chunk)
@@ -82,16 +89,26 @@ def field_iou_table(fields: dict, sets: dict, chunk: int = 4096) -> dict:
 def composition_table(model, ev: EvaluationSet, sharpness=(1.0, 5.0)) -> dict:
     """IoU of one part model with the hard max and with soft blends of several sharpness s.
 
+    The part occupancies o_b (P, n, K) are evaluated once per point set and composed each
+    way (``model.compose``, which is the model's forward after ``part_occupancy``); the
+    model's own composition is remembered for ``iou_table`` and ``joint_band_table``.
     Returns {"max": {...}, "softmax s=5": {...}, ...} with iou_uniform and iou_near.
     """
-    out = {"max": _mean_iou(model, ev, composition="max")}
+    ways = [("max", "max", None)] + [(f"softmax s={s:g}", "softmax", float(s)) for s in sharpness]
+    out = {name: {} for name, _, _ in ways}
     keep = model.sharpness
-    try:
-        for s in sharpness:
-            model.sharpness = float(s)
-            out[f"softmax s={s:g}"] = _mean_iou(model, ev, composition="softmax")
-    finally:
-        model.sharpness = keep
+    for metric, pts, occ in (("iou_uniform", ev.uniform, ev.uniform_occ), ("iou_near", ev.near, ev.near_occ)):
+        part_occ = predict(model.part_occupancy, pts, ev.transforms)
+        try:
+            for name, how, s in ways:
+                if s is not None:
+                    model.sharpness = s
+                pred = model.compose(part_occ, how)
+                if how == model.composition and model.sharpness == keep:
+                    _cached_predict(model, pts, ev.transforms, compute=lambda: pred)
+                out[name][metric] = float(iou(pred >= 0.5, occ).mean())
+        finally:
+            model.sharpness = keep
     return out
 
 
