@@ -172,7 +172,8 @@ def test_flexed_pose_bends_the_limbs():
     wrist, elbow, shoulder = (body.joint_names.index(n) for n in ("left_wrist", "left_elbow", "left_shoulder"))
     def angle(k):
         a, b = j[k, shoulder] - j[k, elbow], j[k, wrist] - j[k, elbow]
-        return torch.rad2deg(torch.arccos(torch.dot(a, b) / a.norm() / b.norm()))
+        cos = torch.dot(a, b) / a.norm() / b.norm()
+        return torch.rad2deg(torch.arccos(cos.clamp(-1.0, 1.0)))   # a straight arm rounds to |cos| > 1
     assert angle(0) > 160 and angle(1) < 110
     with pytest.raises(ValueError):
         sj.flexed_pose(torch.zeros(1, 3))
