@@ -11,36 +11,11 @@ import pytest
 import torch
 
 import lecture06_solutions as S6
+import lecture07_solutions as S7
 import lecture08_solutions as S8
 from vatutor.exercises import check, get, judge, run_case
 
-GAUSSIAN = '''
-def gaussian_codes(codes, eps, ridge=1e-4):
-    sigma = torch.cov(codes.T) + ridge * torch.eye(codes.shape[1], dtype=codes.dtype)
-    return codes.mean(0) + eps @ torch.linalg.cholesky(sigma).T
-'''
-SHAPE_WARP = '''
-def shape_warp(points, shaped_vertices, offsets, k=4):
-    d, idx = (points[:, None] - shaped_vertices[None]).norm(dim=-1).topk(k, largest=False)
-    a = 1 / d.clamp_min(1e-8)
-    a = a / a.sum(1, keepdim=True)
-    return points - (a[..., None] * offsets[idx]).sum(1)
-'''
-GENERATE = GAUSSIAN + SHAPE_WARP + '''
-def generate_occupancy(train_codes, eps, points, shaped_vertices, offsets, W0, b0, W1, b1, W2, b2, k=4):
-    z = gaussian_codes(train_codes, eps)
-    x = shape_warp(points, shaped_vertices, offsets, k)
-    M, N = z.shape[0], x.shape[0]
-    h = torch.cat([positional_encoding(x, 5)[None].expand(M, -1, -1), z[:, None].expand(-1, N, -1)], -1)
-    h = torch.nn.functional.softplus(h @ W0.T + b0)
-    h = torch.nn.functional.softplus(h @ W1.T + b1)
-    return torch.sigmoid((h @ W2.T + b2)[..., 0])
-'''
-GAN = '''
-def gan_losses(real_logits, fake_logits):
-    sp = torch.nn.functional.softplus
-    return sp(-real_logits).mean() + sp(fake_logits).mean(), sp(-fake_logits).mean()
-'''
+GENERATE = S7.GAUSSIAN_CODES + S7.SHAPE_WARP + S7.GENERATE_OCCUPANCY   # the capstone with its two pieces
 SIREN = '''
 def siren_layer(x, u, bias, first, omega0=30.0):
     n = u.shape[1]
@@ -76,15 +51,16 @@ _POP = 'M = torch.einsum("nk,bkij->bnij", w.to(transforms.dtype), transforms[:, 
 # (exercise, what the wrong solution does, honest source, wrong source)
 GAPS = [
     ("06.joint_targets", "torch.stack of an empty list for a single joint", S6.JOINT_TARGETS, JOINT_TARGETS_STACKED),
-    ("07.gaussian_codes", "ignores the ridge argument (always 1e-4)", GAUSSIAN,
-     GAUSSIAN.replace("+ ridge *", "+ 1e-4 *")),
-    ("07.gaussian_codes", "no ridge at all", GAUSSIAN, GAUSSIAN.replace(" + ridge * torch.eye(codes.shape[1], dtype=codes.dtype)", "")),
-    ("07.gan_losses", "log(sigmoid) overflows", GAN,
-     GAN.replace("sp(-real_logits).mean() + sp(fake_logits).mean(), sp(-fake_logits).mean()",
-                 "-torch.log(torch.sigmoid(real_logits)).mean() - torch.log(1 - torch.sigmoid(fake_logits)).mean(), "
-                 "-torch.log(torch.sigmoid(fake_logits)).mean()")),
-    ("07.gan_losses", "one mean over real and fake together (same shapes only)", GAN,
-     GAN.replace("sp(-real_logits).mean() + sp(fake_logits).mean()", "(sp(-real_logits) + sp(fake_logits)).mean()")),
+    ("07.gaussian_codes", "ignores the ridge argument (always 1e-4)", S7.GAUSSIAN_CODES,
+     S7.GAUSSIAN_CODES.replace("+ ridge *", "+ 1e-4 *")),
+    ("07.gaussian_codes", "no ridge at all", S7.GAUSSIAN_CODES,
+     S7.GAUSSIAN_CODES.replace(" + ridge * torch.eye(D, dtype=codes.dtype)", "")),
+    ("07.gan_losses", "log(sigmoid) overflows", S7.GAN_LOSSES,
+     S7.GAN_LOSSES.replace("sp(-real_logits).mean() + sp(fake_logits).mean()",
+                           "-torch.log(torch.sigmoid(real_logits)).mean() - torch.log(1 - torch.sigmoid(fake_logits)).mean()")
+     .replace("loss_g = sp(-fake_logits).mean()", "loss_g = -torch.log(torch.sigmoid(fake_logits)).mean()")),
+    ("07.gan_losses", "one mean over real and fake together (same shapes only)", S7.GAN_LOSSES,
+     S7.GAN_LOSSES.replace("sp(-real_logits).mean() + sp(fake_logits).mean()", "(sp(-real_logits) + sp(fake_logits)).mean()")),
     ("07.generate_occupancy", "ignores the k argument", GENERATE,
      GENERATE.replace("shape_warp(points, shaped_vertices, offsets, k)", "shape_warp(points, shaped_vertices, offsets)")),
     ("08.decode_points", "POP frames: sums the blend over the poses", S8.DECODE_POINTS,
